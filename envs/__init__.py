@@ -1,0 +1,36 @@
+"""advjax environments: pure-functional MJX tasks stepped in batches with `jax.vmap`.
+
+    env = envs.make("DClawTurnFixed", physics="fast")
+    state = env.reset(jax.random.key(0))
+    state = env.step(state, action)
+"""
+
+from __future__ import annotations
+
+from envs.core import PhysicsProfile, State, check_overrides
+
+_TASKS = {}
+
+
+def _register_defaults():
+    from envs import dclaw
+
+    _TASKS["DClawTurnFixed"] = (dclaw.DClawTurnFixed, dclaw.DClawTurnConfig)
+
+
+def task_names() -> tuple[str, ...]:
+    if not _TASKS:
+        _register_defaults()
+    return tuple(_TASKS)
+
+
+def make(name: str, **overrides):
+    """Builds the task `name` with config fields overridden by keyword (e.g. physics="faithful")."""
+    if name not in task_names():
+        raise ValueError(f"unknown task {name!r}; available tasks: {', '.join(task_names())}")
+    env_cls, config_cls = _TASKS[name]
+    check_overrides(name, config_cls, overrides)
+    return env_cls(config_cls(**overrides))
+
+
+__all__ = ["make", "task_names", "State", "PhysicsProfile"]

@@ -1,0 +1,99 @@
+"""The small pure-functional environment API shared by every advjax task.
+
+An environment is an object built once from static config (model, sizes, physics profile) that exposes two
+pure functions:
+
+    reset(key, params=None) -> State
+    step(state, action) -> State
+
+Both are jit- and vmap-able; batched stepping is `jax.vmap(env.step)`. Values a user may sweep or randomise
+(damping, friction, gains, ...) live in `State.params` as traced arrays, so changing them never recompiles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Optional
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from flax import struct
+from mujoco import mjx
+
+
+@struct.dataclass
+class State:
+    """One environment's state after `reset` or `step`."""
+
+    data: mjx.Data  # MJX physics state
+    obs: jax.Array  # [observation_size] float32
+    reward: jax.Array  # [] float32, reward of the step that produced this state (0 after reset)
+    terminated: jax.Array  # [] bool, the task ended (no bootstrap)
+    truncated: jax.Array  # [] bool, the time limit was reached (bootstrap through it)
+    step_count: jax.Array  # [] int32, env steps since reset
+    params: Any  # task parameters (a pytree of traced scalars)
+    metrics: dict  # named reward terms and success flags of this step, each []
+    key: jax.Array  # PRNG key for any randomness inside the task
+    achieved_goal: Optional[jax.Array] = None  # [goal_size] for goal-conditioned tasks
+    desired_goal: Optional[jax.Array] = None  # [goal_size] for goal-conditioned tasks
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsProfile:
+    """MuJoCo solver settings for one named accuracy/speed trade-off."""
+
+    timestep: float  # physics step in seconds
+    n_substeps: int  # physics steps per env step (zero-order hold of ctrl)
+    iterations: int  # constraint solver iterations
+    ls_iterations: int  # line-search iterations per solver iteration
+    cone: str  # friction cone: "elliptic" or "pyramidal"
+    condim: int  # contact dimensionality of every explicit pair (3: sliding, 4: + torsional)
+    solver: str = "newton"  # "newton" or "cg"
+    tolerance: float = 1e-10  # solver early-exit tolerance
+
+    @property
+    def control_dt(self) -> float:
+        return self.timestep * self.n_substeps
+
+
+_CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
+_SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+
+
+def apply_profile(mj_model: mujoco.MjModel, profile: PhysicsProfile) -> mujoco.MjModel:
+    """Writes the profile's solver settings into `mj_model` (in place) and returns it."""
+    opt = mj_model.opt
+    opt.timestep = profile.timestep
+    opt.iterations = profile.iterations
+    opt.ls_iterations = profile.ls_iterations
+    opt.tolerance = profile.tolerance
+    opt.cone = _CONES[profile.cone]
+    opt.solver = _SOLVERS[profile.solver]
+    mj_model.pair_dim[:] = profile.condim
+    return mj_model
+
+
+def physics_step(model: mjx.Model, data: mjx.Data, n_substeps: int) -> mjx.Data:
+    """Advances `data` by `n_substeps` MJX steps holding `data.ctrl` fixed."""
+
+    def body(d, _):
+        return mjx.step(model, d), None
+
+    data, _ = jax.lax.scan(body, data, None, length=n_substeps)
+    return data
+
+
+def wrap_angle(x: jax.Array) -> jax.Array:
+    """Wraps to [-pi, pi] through atan2, which keeps ROBEL's sign at exactly +-pi."""
+    return jnp.arctan2(jnp.sin(x), jnp.cos(x))
+
+
+def check_overrides(name: str, config_cls, overrides: dict) -> None:
+    """Raises a one-line error for override keys that `config_cls` does not have."""
+    known = {f.name for f in dataclasses.fields(config_cls)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(
+            f"{name}: unknown option(s) {', '.join(unknown)}; known options are {', '.join(sorted(known))}"
+        )

@@ -1,0 +1,238 @@
+"""DClawTurnFixed: ROBEL's D'Claw turning a three-arm valve half a turn, in MJX.
+
+Reproduces ROBEL 0.1.2's `DClawTurnFixed-v0`: the 21-float observation, the action mapping (normalised joint
+targets, a per-step velocity bound against the current angles), the five named reward terms, ROBEL's
+per-step success and the paper's "reached once in the episode", 40-step truncation and the deterministic
+reset. The model (`assets/dclaw_turn.xml`) uses primitive geoms and 12 explicit capsule pairs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from envs.core import PhysicsProfile, State, apply_profile, physics_step, wrap_angle
+
+XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "dclaw_turn.xml")
+
+CLAW_JOINTS = tuple(f"{f}_J{i}{j}" for f, i in (("FF", 1), ("MF", 2), ("TH", 3)) for j in range(3))
+# ROBEL's qpos_range half-widths (top, middle, bottom joint), centred on 0; not the actuator ctrlrange.
+HALF_RANGE = np.array([0.48, math.pi / 3, math.pi / 2] * 3)
+RESET_POSE = np.array([0.0, -math.pi / 3, math.pi / 3] * 3)
+CONTROL_DT = 0.1  # the 10 Hz policy period the velocity bound is expressed in
+MAX_JOINT_VEL = 2 * math.pi / 3  # rad/s: a target is at most 0.20944 rad from the present angle
+JOINT_VEL_COST_MIN = 0.5  # rad/s: slower joints are not penalised
+SAFETY_MARGIN = math.radians(5)  # ROBEL counts joints this close to a qpos_range bound
+SAFETY_VEL = 1.0  # rad/s: ROBEL counts joints faster than this
+
+PROFILES = {
+    # ROBEL's own settings: for validation and sim-to-sim evaluation.
+    "faithful": PhysicsProfile(
+        timestep=0.0025, n_substeps=40, iterations=50, ls_iterations=50, cone="elliptic", condim=4
+    ),
+    # The cheapest settings whose trajectories stay close to faithful (benchmarks/physics_drift.py).
+    "fast": PhysicsProfile(
+        timestep=0.005, n_substeps=20, iterations=5, ls_iterations=8, cone="pyramidal", condim=3
+    ),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class DClawTurnConfig:
+    """Static configuration of DClawTurnFixed; the last four fields are the default task parameters."""
+
+    physics: str = "fast"  # named physics profile, a key of PROFILES
+    impl: str = "jax"  # MJX backend: "jax" (CPU and GPU) or "warp" (GPU, needs mujoco-warp)
+    episode_length: int = 40  # env steps before truncation (4 s at 10 Hz)
+    target_angle: float = math.pi  # valve target in rad; the valve starts at 0
+    success_threshold: float = 0.1  # rad: success when |wrapped error| is below this
+    valve_damping: float = 0.1  # N m s/rad on the valve hinge (ROBEL: 0.1)
+    friction: float = 0.2  # sliding friction of fingertip-valve and fingertip-fingertip contacts
+    actuator_kp: float = 2.0  # position-servo gain in N m/rad
+    valve_mass_scale: float = 1.0  # multiplies the valve's mass and rotational inertia
+
+    def __post_init__(self):
+        if self.physics not in PROFILES:
+            raise ValueError(
+                f"DClawTurnFixed: unknown physics profile {self.physics!r}; choose one of {', '.join(PROFILES)}"
+            )
+        if self.impl not in ("jax", "warp"):
+            raise ValueError(f"DClawTurnFixed: impl must be 'jax' or 'warp', got {self.impl!r}")
+        if self.episode_length < 1:
+            raise ValueError(f"DClawTurnFixed: episode_length must be >= 1, got {self.episode_length}")
+        for name in ("valve_damping", "friction", "actuator_kp", "valve_mass_scale", "success_threshold"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"DClawTurnFixed: {name} must be finite and >= 0, got {value}")
+
+
+@struct.dataclass
+class DClawParams:
+    """Task parameters that may be swept, randomised or vmapped without recompiling."""
+
+    valve_damping: jax.Array  # [] N m s/rad
+    friction: jax.Array  # [] sliding friction coefficient of every explicit pair
+    actuator_kp: jax.Array  # [] N m/rad, all nine servos
+    valve_mass_scale: jax.Array  # [] multiplies valve mass and inertia
+
+
+def action_to_ctrl(q, action, xp=jnp):
+    """Maps a normalised action in [-1, 1]^9 to servo set-points given current joint angles `q`.
+
+    `xp` is the array module (jax.numpy in the env, numpy for plain-MuJoCo evaluation and hardware).
+    """
+    a = xp.clip(action, -1.0, 1.0)
+    target = xp.clip(a * HALF_RANGE, -HALF_RANGE, HALF_RANGE)
+    step = xp.clip((target - q) / CONTROL_DT, -MAX_JOINT_VEL, MAX_JOINT_VEL) * CONTROL_DT
+    return q + step
+
+
+def wrapped_target(target_angle: float) -> float:
+    """ROBEL stores the target wrapped with mod, so pi becomes -pi."""
+    return (target_angle + math.pi) % (2 * math.pi) - math.pi
+
+
+class DClawTurnFixed:
+    """The DClawTurnFixed task. Build with `envs.make("DClawTurnFixed", **overrides)`."""
+
+    name = "DClawTurnFixed"
+    observation_size = 21
+    action_size = 9
+
+    def __init__(self, config: DClawTurnConfig):
+        self.config = config
+        self.profile = PROFILES[config.physics]
+        if abs(self.profile.control_dt - CONTROL_DT) > 1e-9:
+            raise ValueError("DClawTurnFixed: a physics profile must keep the 10 Hz control period")
+        self.episode_length = config.episode_length
+        mj_model = apply_profile(mujoco.MjModel.from_xml_path(XML_PATH), self.profile)
+        self.mj_model = mj_model
+        jnt = [mj_model.joint(n).id for n in CLAW_JOINTS]
+        self.claw_qpos = np.array([mj_model.jnt_qposadr[j] for j in jnt])
+        self.claw_dof = np.array([mj_model.jnt_dofadr[j] for j in jnt])
+        valve = mj_model.joint("valve").id
+        self.valve_qpos = int(mj_model.jnt_qposadr[valve])
+        self.valve_dof = int(mj_model.jnt_dofadr[valve])
+        self.valve_body = int(mj_model.body("valve").id)
+        self._target = wrapped_target(config.target_angle)
+        self._range_low = np.array([mj_model.jnt_range[j][0] for j in jnt])
+        self._range_high = np.array([mj_model.jnt_range[j][1] for j in jnt])
+        self.mjx_model = mjx.put_model(mj_model, impl=config.impl)
+        qpos0 = np.zeros(mj_model.nq)
+        qpos0[self.claw_qpos] = RESET_POSE
+        self._qpos0 = qpos0
+
+    # ---- parameters -------------------------------------------------------------------------------------
+    def default_params(self) -> DClawParams:
+        c = self.config
+        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        return DClawParams(f32(c.valve_damping), f32(c.friction), f32(c.actuator_kp), f32(c.valve_mass_scale))
+
+    def model_with(self, params: DClawParams) -> mjx.Model:
+        """The MJX model with `params` written into its fields (traced, so no recompile per value)."""
+        m = self.mjx_model
+        vb = self.valve_body
+        return m.replace(
+            dof_damping=m.dof_damping.at[self.valve_dof].set(params.valve_damping),
+            pair_friction=m.pair_friction.at[:, :2].set(params.friction),
+            actuator_gainprm=m.actuator_gainprm.at[:, 0].set(params.actuator_kp),
+            actuator_biasprm=m.actuator_biasprm.at[:, 1].set(-params.actuator_kp),
+            body_mass=m.body_mass.at[vb].multiply(params.valve_mass_scale),
+            body_inertia=m.body_inertia.at[vb].multiply(params.valve_mass_scale),
+        )
+
+    # ---- the env protocol -------------------------------------------------------------------------------
+    def reset(self, key: jax.Array, params: DClawParams | None = None) -> State:
+        """The deterministic reset: claw at RESET_POSE at rest, valve at 0, target at pi."""
+        params = self.default_params() if params is None else params
+        model = self.model_with(params)
+        data = mjx.make_data(model).replace(qpos=jnp.asarray(self._qpos0, jnp.float32))
+        data = data.replace(ctrl=jnp.asarray(RESET_POSE, jnp.float32))
+        data = mjx.forward(model, data)
+        zeros = jnp.zeros(self.action_size, jnp.float32)
+        obs = self._observe(data, zeros)
+        metrics = self._metrics(data, jnp.asarray(False))
+        metrics = jax.tree.map(jnp.zeros_like, metrics)
+        return State(
+            data=data,
+            obs=obs,
+            reward=jnp.zeros((), jnp.float32),
+            terminated=jnp.asarray(False),
+            truncated=jnp.asarray(False),
+            step_count=jnp.zeros((), jnp.int32),
+            params=params,
+            metrics=metrics,
+            key=key,
+        )
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One 10 Hz env step: map the action to servo set-points, hold them for the physics substeps."""
+        a = jnp.clip(action, -1.0, 1.0)
+        q = state.data.qpos[self.claw_qpos]
+        ctrl = action_to_ctrl(q, a)
+        model = self.model_with(state.params)
+        data = physics_step(model, state.data.replace(ctrl=ctrl), self.profile.n_substeps)
+        metrics = self._metrics(data, state.metrics["success_once"] > 0)
+        reward = sum(metrics[k] for k in REWARD_TERMS)
+        step_count = state.step_count + 1
+        return state.replace(
+            data=data,
+            obs=self._observe(data, a),
+            reward=reward,
+            terminated=jnp.asarray(False),
+            truncated=step_count >= self.episode_length,
+            step_count=step_count,
+            metrics=metrics,
+        )
+
+    # ---- pieces -----------------------------------------------------------------------------------------
+    def angle_error(self, data: mjx.Data) -> jax.Array:
+        return wrap_angle(self._target - data.qpos[self.valve_qpos])
+
+    def _observe(self, data: mjx.Data, last_action: jax.Array) -> jax.Array:
+        theta = data.qpos[self.valve_qpos]
+        return jnp.concatenate(
+            [
+                data.qpos[self.claw_qpos],
+                jnp.stack([jnp.cos(theta), jnp.sin(theta)]),
+                last_action,
+                self.angle_error(data)[None],
+            ]
+        ).astype(jnp.float32)
+
+    def _metrics(self, data: mjx.Data, success_before: jax.Array) -> dict:
+        d = jnp.abs(self.angle_error(data))
+        q = data.qpos[self.claw_qpos]
+        v = data.qvel[self.claw_dof]
+        fast = jnp.abs(v) >= JOINT_VEL_COST_MIN
+        success = d < self.config.success_threshold
+        near_limit = (q < self._range_low + SAFETY_MARGIN) | (q > self._range_high - SAFETY_MARGIN)
+        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        return {
+            "target_dist_cost": -5.0 * d,
+            "pose_diff_cost": -jnp.linalg.norm(q - RESET_POSE),
+            "joint_vel_cost": -jnp.sqrt(jnp.sum(jnp.where(fast, v * v, 0.0))),
+            "bonus_small": 10.0 * f32(d < 0.25),
+            "bonus_big": 50.0 * f32(d < 0.10),
+            "success": f32(success),
+            "success_once": f32(success | success_before),
+            "points": 1.0 - d / math.pi,
+            "valve_angle": data.qpos[self.valve_qpos],
+            "safety_near_limit": f32(jnp.sum(near_limit)),
+            "safety_fast_joints": f32(jnp.sum(jnp.abs(v) > SAFETY_VEL)),
+        }
+
+
+REWARD_TERMS = ("target_dist_cost", "pose_diff_cost", "joint_vel_cost", "bonus_small", "bonus_big")
+
+
+def make(**overrides) -> DClawTurnFixed:
+    return DClawTurnFixed(DClawTurnConfig(**overrides))

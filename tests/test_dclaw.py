@@ -1,0 +1,220 @@
+"""DClawTurnFixed: the spec's numbers, MJX against MuJoCo C, action mapping, rewards, batching."""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import envs
+from envs.dclaw import HALF_RANGE, MAX_JOINT_VEL, CONTROL_DT, RESET_POSE, action_to_ctrl
+
+HOLD = RESET_POSE / HALF_RANGE  # the action whose targets are the reset pose
+
+
+class Compiled:
+    def __init__(self, physics):
+        self.env = envs.make("DClawTurnFixed", physics=physics)
+        self.reset = jax.jit(self.env.reset)
+        self.step = jax.jit(self.env.step)
+        self.state0 = self.reset(jax.random.key(0))
+
+
+@pytest.fixture(scope="module")
+def faithful():
+    return Compiled("faithful")
+
+
+@pytest.fixture(scope="module")
+def fast():
+    return Compiled("fast")
+
+
+def test_reset_observation_matches_spec(faithful):
+    expected = np.array([0, -1.0472, 1.0472] * 3 + [1, 0] + [0] * 9 + [3.1416])
+    np.testing.assert_allclose(np.asarray(faithful.state0.obs), expected, atol=1e-4)
+    assert faithful.state0.obs.shape == (21,) and faithful.env.observation_size == 21
+    assert faithful.env.action_size == 9 and faithful.env.episode_length == 40
+
+
+def test_first_zero_action_step_gives_spec_reward_terms(faithful):
+    s = faithful.step(faithful.state0, jnp.zeros(9))
+    m = {k: float(v) for k, v in s.metrics.items()}
+    assert m["target_dist_cost"] == pytest.approx(-15.708, abs=1e-3)
+    assert m["pose_diff_cost"] == pytest.approx(-0.505, abs=0.02)
+    assert m["joint_vel_cost"] == pytest.approx(-1.686, abs=0.08)
+    assert m["bonus_small"] == 0 and m["bonus_big"] == 0
+    assert float(s.reward) == pytest.approx(-17.90, abs=0.1)
+    assert float(s.reward) == pytest.approx(sum(m[k] for k in envs.dclaw.REWARD_TERMS), abs=1e-5)
+
+
+def _c_rollout(mj_model, actions, n_substeps):
+    d = mujoco.MjData(mj_model)
+    d.qpos[:9] = RESET_POSE
+    mujoco.mj_forward(mj_model, d)
+    out = []
+    for a in actions:
+        d.ctrl[:] = action_to_ctrl(d.qpos[:9].copy(), a, xp=np)
+        for _ in range(n_substeps):
+            mujoco.mj_step(mj_model, d)
+        out.append(d.qpos.copy())
+    return np.array(out)
+
+
+def _contact_actions():
+    """Reach toward the valve arms, sweep the top joints (pushes the valve), then random actions."""
+    rng = np.random.default_rng(0)
+    reach = np.array([0.0, -0.2, 0.2] * 3)
+    sweep = np.array([1.0, -0.2, 0.2] * 3)
+    return [reach] * 4 + [sweep] * 4 + list(rng.uniform(-1, 1, (4, 9)))
+
+
+@pytest.mark.parametrize("physics", ["fast", "faithful"])
+def test_mjx_matches_mujoco_c(physics, fast, faithful):
+    c = {"fast": fast, "faithful": faithful}[physics]
+    actions = _contact_actions()
+    s, mjx_qpos = c.state0, []
+    for a in actions:
+        s = c.step(s, jnp.asarray(a, jnp.float32))
+        mjx_qpos.append(np.asarray(s.data.qpos))
+    mjx_qpos = np.array(mjx_qpos)
+    n = c.env.profile.n_substeps
+    ref = _c_rollout(c.env.mj_model, actions, n)
+    assert np.ptp(ref[:, 9]) > 0.05, "the sequence must turn the valve"
+    tol = 1e-3
+    np.testing.assert_allclose(mjx_qpos, ref, atol=tol)
+    # The tolerance is tight enough to catch one substep too few or a 20 % weaker actuator.
+    wrong_count = _c_rollout(c.env.mj_model, actions, n - 1)
+    assert np.abs(wrong_count - mjx_qpos).max() > 5 * tol
+    weak = mujoco.MjModel.from_xml_path(envs.dclaw.XML_PATH)
+    envs.core.apply_profile(weak, c.env.profile)
+    weak.actuator_gainprm[:, 0] = 1.6
+    weak.actuator_biasprm[:, 1] = -1.6
+    assert np.abs(_c_rollout(weak, actions, n) - mjx_qpos).max() > 5 * tol
+
+
+def test_action_mapping_bounds_the_step():
+    rng = np.random.default_rng(1)
+    q = rng.uniform(-1.5, 1.5, (100, 9))
+    a = rng.uniform(-3, 3, (100, 9))
+    ctrl = action_to_ctrl(q, a, xp=np)
+    assert np.all(np.abs(ctrl - q) <= MAX_JOINT_VEL * CONTROL_DT + 1e-12)
+    target = np.clip(a, -1, 1) * HALF_RANGE
+    near = np.abs(target - q) < MAX_JOINT_VEL * CONTROL_DT
+    np.testing.assert_allclose(ctrl[near], target[near])
+    np.testing.assert_allclose(np.asarray(action_to_ctrl(jnp.asarray(q), jnp.asarray(a))), ctrl, atol=1e-5)
+
+
+def test_commanded_joint_moves_toward_target_within_bound(fast):
+    action = HOLD.copy()
+    action[0] = 1.0  # FF top joint to +0.48 rad
+    s, traj = fast.state0, [0.0]
+    for _ in range(6):
+        s = fast.step(s, jnp.asarray(action, jnp.float32))
+        traj.append(float(s.data.qpos[0]))
+    steps = np.diff(traj)
+    assert np.all(steps > -0.01), "the joint moves toward its target (a few mrad of overshoot at most)"
+    assert steps[0] > 0.1 and steps.max() <= 0.20944 + 0.02, "within the per-step velocity bound"
+    # A kp = 2 servo holding a finger against gravity settles a little short of its set-point.
+    assert 0.40 < traj[-1] <= 0.48 + 0.01
+    np.testing.assert_allclose(np.asarray(s.data.qpos[3:9]), RESET_POSE[3:], atol=0.05)
+
+
+def _with_valve(c, angle):
+    s = c.state0
+    return s.replace(data=s.data.replace(qpos=s.data.qpos.at[c.env.valve_qpos].set(angle)))
+
+
+def test_reward_terms_respond_to_valve_angle(fast):
+    at_target = fast.step(_with_valve(fast, math.pi), jnp.asarray(HOLD, jnp.float32))
+    m = {k: float(v) for k, v in at_target.metrics.items()}
+    assert m["bonus_small"] == 10 and m["bonus_big"] == 50
+    assert m["success"] == 1 and m["success_once"] == 1 and m["target_dist_cost"] > -0.5
+    near = fast.step(_with_valve(fast, math.pi - 0.18), jnp.asarray(HOLD, jnp.float32))
+    assert float(near.metrics["bonus_small"]) == 10 and float(near.metrics["bonus_big"]) == 0
+    assert float(near.metrics["success"]) == 0
+    # The paper's success is "reached once": it survives moving away from the target.
+    away = at_target.replace(data=at_target.data.replace(qpos=at_target.data.qpos.at[9].set(0.0)))
+    away = fast.step(away, jnp.asarray(HOLD, jnp.float32))
+    assert float(away.metrics["success"]) == 0 and float(away.metrics["success_once"]) == 1
+    # Holding the reset pose keeps the pose term near zero.
+    assert float(at_target.metrics["pose_diff_cost"]) > -0.1
+
+
+def test_truncates_at_40_without_terminating(fast):
+    s = fast.state0
+    for t in range(40):
+        assert not bool(s.truncated)
+        s = fast.step(s, jnp.zeros(9))
+    assert bool(s.truncated) and not bool(s.terminated) and int(s.step_count) == 40
+
+
+def test_batched_step_equals_single_steps_and_params_do_not_recompile(fast):
+    env = fast.env
+    traces = []
+
+    def batched(states, actions):
+        traces.append(1)
+        return jax.vmap(env.step)(states, actions)
+
+    batched = jax.jit(batched)
+    n = 3
+    keys = jax.random.split(jax.random.key(1), n)
+    states = jax.vmap(env.reset)(keys)
+    actions = jnp.asarray(np.random.default_rng(2).uniform(-1, 1, (n, 9)), jnp.float32)
+    out = batched(states, actions)
+    for i in range(n):
+        single = fast.step(jax.tree.map(lambda x: x[i], states), actions[i])
+        np.testing.assert_allclose(np.asarray(out.obs[i]), np.asarray(single.obs), atol=1e-5)
+    # A different servo gain per env is a traced value: new results, no new trace.
+    kp = jnp.array([1.0, 2.0, 4.0])
+    states2 = states.replace(params=states.params.replace(actuator_kp=kp))
+    out2 = batched(states2, actions)
+    assert len(traces) == 1
+    moved = np.abs(np.asarray(out2.obs[:, :9] - states.obs[:, :9])).sum(axis=1)
+    assert moved[0] < moved[1] < moved[2]
+    np.testing.assert_allclose(np.asarray(out2.obs[1]), np.asarray(out.obs[1]), atol=1e-6)
+
+
+def test_params_reach_the_model(fast):
+    env = fast.env
+    p = env.default_params().replace(valve_damping=jnp.float32(0.01), friction=jnp.float32(0.5))
+    m = env.model_with(p)
+    assert float(m.dof_damping[env.valve_dof]) == pytest.approx(0.01)
+    assert np.allclose(np.asarray(m.pair_friction[:, :2]), 0.5)
+    overridden = envs.make("DClawTurnFixed", valve_damping=0.01)
+    assert float(overridden.default_params().valve_damping) == pytest.approx(0.01)
+
+
+def test_bad_names_fail_with_one_line_errors():
+    with pytest.raises(ValueError, match="unknown task 'Nope'"):
+        envs.make("Nope")
+    with pytest.raises(ValueError, match="unknown option"):
+        envs.make("DClawTurnFixed", dampnig=0.1)
+    with pytest.raises(ValueError, match="physics profile"):
+        envs.make("DClawTurnFixed", physics="exact")
+    with pytest.raises(ValueError, match="friction"):
+        envs.make("DClawTurnFixed", friction=float("nan"))
+
+
+def test_fast_profile_stays_close_to_faithful(fast, faithful):
+    """Same random actions in both profiles: the valve's final angle and the return barely differ."""
+    rng = np.random.default_rng(3)
+    errors, returns = [], {"fast": [], "faithful": []}
+    for _ in range(6):
+        actions = jnp.asarray(rng.uniform(-1, 1, (40, 9)), jnp.float32)
+        finals = {}
+        for name, c in (("fast", fast), ("faithful", faithful)):
+            s, ret = c.state0, 0.0
+            for a in actions:
+                s = c.step(s, a)
+                ret += float(s.reward)
+            finals[name] = float(s.data.qpos[9])
+            returns[name].append(ret)
+        errors.append(abs(finals["fast"] - finals["faithful"]))
+    assert np.median(errors) < 0.05
+    rel = abs(np.mean(returns["fast"]) - np.mean(returns["faithful"])) / abs(np.mean(returns["faithful"]))
+    assert rel < 0.05
