@@ -13,9 +13,10 @@ _TASKS = {}
 
 
 def _register_defaults():
-    from envs import dclaw
+    from envs import dclaw, toy
 
     _TASKS["DClawTurnFixed"] = (dclaw.DClawTurnFixed, dclaw.DClawTurnConfig)
+    _TASKS["PointReach"] = (toy.PointReach, toy.PointReachConfig)  # a tiny task for tests
 
 
 def task_names() -> tuple[str, ...]:

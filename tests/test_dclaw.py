@@ -218,3 +218,22 @@ def test_fast_profile_stays_close_to_faithful(fast, faithful):
     assert np.median(errors) < 0.05
     rel = abs(np.mean(returns["fast"]) - np.mean(returns["faithful"])) / abs(np.mean(returns["faithful"]))
     assert rel < 0.05
+
+
+def test_brax_adapter_runs_under_brax_training_wrappers(fast):
+    from brax.envs import training as brax_training
+
+    from envs.brax_env import BraxAdapter
+
+    env = brax_training.wrap(BraxAdapter(fast.env), episode_length=2, action_repeat=1)
+    state = jax.jit(env.reset)(jax.random.split(jax.random.key(0), 2))
+    step = jax.jit(env.step)
+    actions = jnp.zeros((2, 9))
+    state = step(state, actions)
+    direct = fast.step(fast.state0, jnp.zeros(9))
+    np.testing.assert_allclose(np.asarray(state.obs[0]), np.asarray(direct.obs), atol=1e-5)
+    assert float(state.reward[0]) == pytest.approx(float(direct.reward), abs=1e-4)
+    state = step(state, actions)
+    # brax's episode wrapper ends the episode at its limit as a truncation, and auto-resets.
+    assert np.all(np.asarray(state.done) == 1) and np.all(np.asarray(state.info["truncation"]) == 1)
+    np.testing.assert_allclose(np.asarray(state.obs[0]), np.asarray(fast.state0.obs), atol=1e-6)

@@ -1,0 +1,1 @@
+"""Adversarial SAC in JAX."""

@@ -1,0 +1,128 @@
+"""Run directories: the config as JSON, orbax checkpoints of the full TrainState, and policy exports.
+
+Layout of a run directory:
+    config.json          the TrainConfig (and run options) that made the run
+    checkpoints/<step>/  orbax checkpoints of the whole TrainState (both agents, targets, optimiser states,
+                         temperatures, replay buffer unless --no-save-buffer, counters, PRNG key)
+    policy_protagonist.npz, policy_adversary.npz   small NumPy exports (advjax.policy)
+    metrics.jsonl, events.out.tfevents.*            per-iteration metrics
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+from flax import serialization
+
+from advjax.policy import export_policy
+from advjax.sac import SACConfig
+from advjax.training import TrainConfig, TrainState
+
+# Fields a resumed run may change; every other field must match the checkpoint's config.
+RESUMABLE_CHANGES = ("iterations",)
+
+
+def config_to_dict(cfg: TrainConfig) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def config_from_dict(d: dict) -> TrainConfig:
+    d = dict(d)
+    for who in ("protagonist", "adversary"):
+        sac = dict(d[who])
+        sac["hidden"], sac["critic_hidden"] = tuple(sac["hidden"]), tuple(sac["critic_hidden"])
+        d[who] = SACConfig(**sac)
+    return TrainConfig(**d)
+
+
+def write_config(run_dir: str, cfg: TrainConfig, options: dict) -> None:
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
+        json.dump({"config": config_to_dict(cfg), "options": options}, f, indent=1)
+
+
+def read_config(run_dir: str) -> tuple[TrainConfig, dict]:
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        raise ValueError(f"{run_dir} is not a run directory (no config.json); pass the --out of a train.py run")
+    try:
+        with open(path) as f:
+            raw = json.load(f)
+        return config_from_dict(raw["config"]), raw.get("options", {})
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path} is corrupt or from another version ({type(e).__name__}: {e})") from None
+
+
+def incompatible_fields(saved: TrainConfig, requested: TrainConfig) -> list[str]:
+    a, b = config_to_dict(saved), config_to_dict(requested)
+    return [k for k in a if k not in RESUMABLE_CHANGES and a[k] != b[k]]
+
+
+def _to_tree(ts: TrainState, include_buffer: bool) -> dict:
+    tree = serialization.to_state_dict(ts.replace(key=jax.random.key_data(ts.key)))
+    if not include_buffer:
+        tree.pop("buffer")
+    return tree
+
+
+class Checkpoints:
+    """Orbax checkpoints of a TrainState in `run_dir/checkpoints`, keeping the last `keep`."""
+
+    def __init__(self, run_dir: str, include_buffer: bool = True, keep: int = 2):
+        self.include_buffer = include_buffer
+        self.manager = ocp.CheckpointManager(
+            os.path.abspath(os.path.join(run_dir, "checkpoints")),
+            options=ocp.CheckpointManagerOptions(max_to_keep=keep, enable_async_checkpointing=False),
+        )
+
+    def latest_step(self):
+        return self.manager.latest_step()
+
+    def save(self, step: int, ts: TrainState) -> None:
+        self.manager.save(step, args=ocp.args.StandardSave(_to_tree(ts, self.include_buffer)))
+        self.manager.wait_until_finished()
+
+    def restore(self, template: TrainState) -> TrainState:
+        """The latest checkpoint, shaped like `template` (a freshly initialised state of the same config).
+
+        Without a saved buffer the template's (empty) buffer is kept.
+        """
+        step = self.manager.latest_step()
+        if step is None:
+            raise ValueError("no checkpoint to resume from in this run directory")
+        target = _to_tree(template, self.include_buffer)
+        try:
+            restored = self.manager.restore(step, args=ocp.args.StandardRestore(target))
+        except Exception as e:  # noqa: BLE001 - orbax raises many types for damaged or mismatched files
+            raise ValueError(
+                f"checkpoint {step} cannot be restored into this config ({type(e).__name__}: "
+                f"{str(e).splitlines()[0][:200]}); it is corrupt or was made with another config"
+            ) from None
+        if not self.include_buffer:
+            restored["buffer"] = serialization.to_state_dict(template.buffer)
+        with_key_data = template.replace(key=jax.random.key_data(template.key))
+        ts = serialization.from_state_dict(with_key_data, restored)
+        return ts.replace(key=jax.random.wrap_key_data(ts.key))
+
+
+def export_policies(run_dir: str, ts: TrainState, cfg: TrainConfig, env) -> list[str]:
+    """Writes the protagonist's (and, for Adv-SAC, the adversary's) deterministic policy."""
+    if cfg.normalize_obs:
+        mean, std = np.asarray(ts.obs_stats.mean), np.asarray(ts.obs_stats.std)
+    else:
+        mean, std = np.zeros(env.observation_size, np.float32), np.ones(env.observation_size, np.float32)
+    common = {"task": cfg.task, "physics": cfg.physics, "algo": cfg.algo, "alpha": cfg.alpha,
+              "disturbance_mode": cfg.disturbance_mode, "observation_size": env.observation_size,
+              "iteration": int(ts.iteration), "env_steps": int(ts.env_steps)}
+    paths = []
+    roles = [("protagonist", ts.pro)] + ([("adversary", ts.adv)] if cfg.algo == "adv-sac" else [])
+    for role, agent in roles:
+        path = os.path.join(run_dir, f"policy_{role}.npz")
+        export_policy(path, jax.device_get(agent.actor_params), mean, std, {**common, "role": role})
+        paths.append(path)
+    return paths

@@ -1,0 +1,68 @@
+"""Evaluation of trained policies under disturbances, vmapped over amplitudes (one compile per source).
+
+Every condition uses the same fixed key, so two policies see the same episodes and the same noise. The
+protagonist acts deterministically (tanh of its mean); so does a learned adversary.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from advjax.training import episode_summary, make_trainer
+
+TABLE_ALPHAS = (0.0, 0.5, 0.8, 1.0)  # the paper's Table I amplitudes
+
+
+def make_evaluator(env, cfg, episodes: int):
+    """(pro_params, adv_params, obs_stats, alphas [A], key, source) -> dict of [A, episodes] arrays."""
+    trainer = make_trainer(env, dataclasses.replace(cfg, num_envs=episodes))
+
+    def one(pro_params, adv_params, obs_stats, alpha, key, source):
+        r = trainer.rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True)
+        out = episode_summary(r)
+        if "valve_angle" in r.metrics:
+            out["valve_angle"] = r.metrics["valve_angle"].T  # [episodes, T]
+        return out
+
+    def evaluate(pro_params, adv_params, obs_stats, alphas, key, source):
+        return jax.vmap(lambda a: one(pro_params, adv_params, obs_stats, a, key, source))(alphas)
+
+    return jax.jit(evaluate, static_argnames="source")
+
+
+def evaluate_policies(evaluator, pro_params, adv_params, obs_stats, alphas, sources, seed=0) -> dict:
+    """Mean success/return per source and alpha, as plain Python lists."""
+    key = jax.random.key(seed)
+    alphas = jnp.asarray(alphas, jnp.float32)
+    out = {"alphas": [float(a) for a in alphas]}
+    for source in sources:
+        res = jax.device_get(evaluator(pro_params, adv_params, obs_stats, alphas, key, source))
+        out[source] = {k: np.asarray(v).mean(axis=1).tolist() for k, v in res.items() if k != "valve_angle"}
+        out[source]["episodes"] = int(np.asarray(res["return"]).shape[1])
+    return out
+
+
+def evaluate_run_state(env, trainer, ts, cfg, episodes: int, alphas=TABLE_ALPHAS, seed=0) -> dict:
+    """The protagonist of a run under no disturbance, uniform noise and the run's own adversary."""
+    evaluator = make_evaluator(env, cfg, episodes)
+    sources = ["zero", "random"] + (["adversary"] if cfg.algo == "adv-sac" else [])
+    res = evaluate_policies(evaluator, ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, alphas,
+                            sources, seed)
+    return {"task": cfg.task, "algo": cfg.algo, "train_alpha": cfg.alpha, **res}
+
+
+def format_table(results: dict, metric: str = "success_once") -> str:
+    """A Markdown table: one row per disturbance source, one column per alpha."""
+    alphas = results["alphas"]
+    lines = [f"| {results.get('algo', '')} {metric} | " + " | ".join(f"alpha={a:g}" for a in alphas) + " |",
+             "|---|" + "---|" * len(alphas)]
+    for source in ("zero", "random", "adversary"):
+        if source in results and metric in results[source]:
+            vals = results[source][metric]
+            fmt = (lambda v: f"{100 * v:.0f}%") if metric.startswith("success") else (lambda v: f"{v:.1f}")
+            lines.append(f"| {source} | " + " | ".join(fmt(v) for v in vals) + " |")
+    return "\n".join(lines)

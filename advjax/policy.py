@@ -1,0 +1,70 @@
+"""A small, self-contained policy export: NumPy arrays plus a JSON header, loadable without JAX or flax.
+
+    export_policy("run/policy_protagonist.npz", actor_params, obs_stats, meta)
+    policy = load_policy("run/policy_protagonist.npz")
+    action = policy(obs)            # deterministic tanh(mean), NumPy in, NumPy out
+
+Evaluation in plain MuJoCo and deployment on hardware use this file; it holds the actor's hidden layers, its
+mean head, the observation normaliser (identity when training did not normalise) and a `meta` dict (task,
+role, sizes, the training config's hash).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+FORMAT = "advjax-policy-v1"
+
+
+def _actor_layers(actor_params) -> tuple[list, tuple]:
+    p = actor_params["params"]
+    mlp = p["MLP_0"]
+    if any(not k.startswith("Dense_") for k in mlp):
+        raise ValueError("policy export supports actors without LayerNorm only")
+    hidden = [(np.asarray(mlp[f"Dense_{i}"]["kernel"]), np.asarray(mlp[f"Dense_{i}"]["bias"]))
+              for i in range(len(mlp))]
+    head = (np.asarray(p["Dense_0"]["kernel"]), np.asarray(p["Dense_0"]["bias"]))  # the mean head
+    return hidden, head
+
+
+def export_policy(path: str, actor_params, obs_mean, obs_std, meta: dict) -> None:
+    """Writes the deterministic policy of `actor_params` to `path` (.npz)."""
+    hidden, head = _actor_layers(actor_params)
+    arrays = {"obs_mean": np.asarray(obs_mean, np.float32), "obs_std": np.asarray(obs_std, np.float32),
+              "head_kernel": head[0], "head_bias": head[1]}
+    for i, (k, b) in enumerate(hidden):
+        arrays[f"hidden{i}_kernel"], arrays[f"hidden{i}_bias"] = k, b
+    header = {"format": FORMAT, "n_hidden": len(hidden), **meta}
+    with open(path, "wb") as f:
+        np.savez(f, header=np.frombuffer(json.dumps(header).encode(), np.uint8), **arrays)
+
+
+class NumpyPolicy:
+    """obs [..., obs_size] -> action [..., action_size] in [-1, 1], in NumPy (float32)."""
+
+    def __init__(self, header: dict, arrays: dict):
+        self.meta = header
+        self.obs_mean, self.obs_std = arrays["obs_mean"], arrays["obs_std"]
+        self.hidden = [(arrays[f"hidden{i}_kernel"], arrays[f"hidden{i}_bias"]) for i in range(header["n_hidden"])]
+        self.head = (arrays["head_kernel"], arrays["head_bias"])
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = (np.asarray(obs, np.float32) - self.obs_mean) / self.obs_std
+        for k, b in self.hidden:
+            x = np.maximum(x @ k + b, 0.0)
+        return np.tanh(x @ self.head[0] + self.head[1])
+
+
+def load_policy(path: str) -> NumpyPolicy:
+    """Loads an exported policy; a one-line ValueError if the file is not one."""
+    try:
+        with np.load(path) as z:
+            arrays = {k: z[k] for k in z.files}
+        header = json.loads(arrays.pop("header").tobytes().decode())
+    except Exception as e:  # noqa: BLE001 - any unreadable file gets the same clear message
+        raise ValueError(f"{path} is not a readable advjax policy export ({type(e).__name__}: {e})") from None
+    if header.get("format") != FORMAT:
+        raise ValueError(f"{path}: unsupported policy format {header.get('format')!r}, expected {FORMAT}")
+    return NumpyPolicy(header, arrays)

@@ -1,0 +1,338 @@
+"""Adversarial SAC training as pure, jitted functions: rollouts, replay, alternating phases.
+
+The paper's Algorithm 1: each iteration runs M episodes in which only the protagonist learns (the adversary
+acts, frozen), then N episodes in which only the adversary learns (the protagonist frozen). Here an episode
+batch is `num_envs` episodes stepped together (all envs reset together with fresh keys, then
+`episode_length` steps), a phase is a `lax.scan` over such rollouts each followed by gradient updates, and a
+chunk of training is a `lax.scan` over iterations. The host calls `train_chunk` repeatedly and logs,
+evaluates and checkpoints between calls.
+
+Adversary objectives (`adversary_objective`):
+  * "consistent" (default): the adversary is a standard SAC agent on r_adv = -r. Its critic learns its own
+    soft value of -r (entropy counted as its own bonus) and its actor maximises that: a well-posed
+    maximum-entropy game.
+  * "literal": the paper's form. The adversary's critic learns the protagonist-style soft value of r
+    (target r + gamma * (min Q' - alpha log pi')) and its actor minimises alpha log pi + min(Q1, Q2). This
+    mixes signs (the critic counts the adversary's entropy as reward for the protagonist while the actor
+    minimises it, and min over twin critics is the optimistic choice for a minimiser); kept for comparison.
+
+Normal SAC (`algo="sac"`) is the same code with the adversary's action fixed to zero (alpha has no effect)
+and no adversary phase, so the protagonist gets the same number of episodes and updates as in Adv-SAC.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from brax.training.acme import running_statistics, specs
+from flax import struct
+
+from advjax import disturbance, replay
+from advjax.nstep import nstep_transitions
+from advjax.sac import AgentState, SACConfig, Transition, make_sac
+
+ALGOS = ("adv-sac", "sac")
+ADVERSARY_OBJECTIVES = ("consistent", "literal")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a training run. Frozen: derive new configs with dataclasses.replace."""
+
+    task: str = "DClawTurnFixed"  # task name for envs.make
+    physics: str = "fast"  # physics profile of MJX tasks ("fast" for training)
+    algo: str = "adv-sac"  # "adv-sac" (protagonist + adversary) or "sac" (adversary locked to zero)
+    alpha: float = 0.6  # disturbance amplitude of the internal mode (the paper trains at 0.6)
+    disturbance_mode: str = "internal"  # "internal" (joint space) or "external" (a second robot)
+    adversary_objective: str = "consistent"  # "consistent" (SAC on -r) or "literal" (the paper's form)
+    num_envs: int = 16  # envs stepped together; one rollout is num_envs episodes
+    pro_rollouts: int = 1  # rollouts per protagonist phase (M = pro_rollouts * num_envs episodes)
+    adv_rollouts: int = 1  # rollouts per adversary phase (N = adv_rollouts * num_envs episodes)
+    iterations: int = 8  # protagonist+adversary iterations in the whole run
+    iterations_per_chunk: int = 2  # iterations per jitted call (logging/checkpoint granularity)
+    updates_per_rollout: int = 40  # gradient steps of the learning agent after each rollout
+    warmup_rollouts: int = 1  # rollouts of uniform random actions (both agents) before learning
+    buffer_capacity: int = 65_536  # transitions in the replay buffer (both agents' actions per row)
+    n_step: int = 1  # n-step returns (1: plain one-step targets)
+    normalize_obs: bool = False  # normalise observations with brax's running statistics
+    seed: int = 0  # PRNG seed of the whole run
+    protagonist: SACConfig = dataclasses.field(default_factory=SACConfig)  # protagonist hyperparameters
+    adversary: SACConfig = dataclasses.field(default_factory=SACConfig)  # adversary hyperparameters
+
+    def __post_init__(self):
+        def check(ok, msg):
+            if not ok:
+                raise ValueError(msg)
+
+        check(self.algo in ALGOS, f"unknown algo {self.algo!r}; choose one of {', '.join(ALGOS)}")
+        check(
+            isinstance(self.alpha, (int, float)) and math.isfinite(self.alpha) and self.alpha >= 0,
+            f"alpha must be a finite number >= 0, got {self.alpha}",
+        )
+        check(self.disturbance_mode in disturbance.MODES, f"unknown disturbance mode {self.disturbance_mode!r}")
+        check(
+            self.adversary_objective in ADVERSARY_OBJECTIVES,
+            f"unknown adversary objective {self.adversary_objective!r}; choose one of consistent, literal",
+        )
+        for name in ("num_envs", "iterations", "iterations_per_chunk", "n_step"):
+            check(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("pro_rollouts", "adv_rollouts", "updates_per_rollout", "warmup_rollouts"):
+            check(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
+        check(
+            self.iterations % self.iterations_per_chunk == 0,
+            f"iterations ({self.iterations}) must be a multiple of iterations_per_chunk "
+            f"({self.iterations_per_chunk})",
+        )
+        for who in ("protagonist", "adversary"):
+            batch = getattr(self, who).batch_size
+            check(
+                batch <= self.buffer_capacity,
+                f"{who} batch_size {batch} is larger than buffer_capacity {self.buffer_capacity}; "
+                "lower the batch or enlarge the buffer",
+            )
+
+    @property
+    def learns_adversary(self) -> bool:
+        return self.algo == "adv-sac" and self.adv_rollouts > 0
+
+    @property
+    def train_source(self) -> str:
+        """Where the adversary's action comes from during training."""
+        return "adversary" if self.algo == "adv-sac" else "zero"
+
+    def adversary_sac(self) -> SACConfig:
+        objective = "max" if self.adversary_objective == "consistent" else "min_literal"
+        return dataclasses.replace(self.adversary, objective=objective)
+
+
+def budget(cfg: TrainConfig, episode_length: int) -> dict:
+    """Derived totals of a run (env steps and updates per agent)."""
+    rollout_steps = cfg.num_envs * episode_length
+    adv_rollouts = cfg.adv_rollouts if cfg.learns_adversary else 0
+    return {
+        "env_steps_per_rollout": rollout_steps,
+        "warmup_env_steps": cfg.warmup_rollouts * rollout_steps,
+        "pro_env_steps": cfg.iterations * cfg.pro_rollouts * rollout_steps,
+        "adv_env_steps": cfg.iterations * adv_rollouts * rollout_steps,
+        "pro_updates": cfg.iterations * cfg.pro_rollouts * cfg.updates_per_rollout,
+        "adv_updates": cfg.iterations * adv_rollouts * cfg.updates_per_rollout,
+        "chunks": cfg.iterations // cfg.iterations_per_chunk,
+    }
+
+
+@struct.dataclass
+class Stored:
+    """One replay row: an n-step transition with both players' actions."""
+
+    obs: jax.Array  # [obs_size] float32
+    a_pro: jax.Array  # [pro_action_size] float32, the protagonist's own action
+    a_adv: jax.Array  # [adv_action_size] float32, the adversary's own action (before alpha)
+    reward: jax.Array  # [] float32, n-step discounted protagonist reward
+    discount: jax.Array  # [] float32, bootstrap multiplier
+    next_obs: jax.Array  # [obs_size] float32
+
+
+@struct.dataclass
+class TrainState:
+    """The complete state of a run: restoring it continues the run exactly."""
+
+    pro: AgentState  # protagonist
+    adv: AgentState  # adversary
+    buffer: replay.ReplayState  # shared replay of Stored rows
+    obs_stats: running_statistics.RunningStatisticsState  # observation normaliser (if enabled)
+    alpha: jax.Array  # [] float32 disturbance amplitude (traced: sweeps and schedules never recompile)
+    key: jax.Array  # PRNG key
+    iteration: jax.Array  # [] int32 completed iterations
+    env_steps: jax.Array  # [] int32 env steps so far (warmup included)
+    pro_env_steps: jax.Array  # [] int32 env steps of protagonist phases
+    adv_env_steps: jax.Array  # [] int32 env steps of adversary phases
+
+
+class Rollout(NamedTuple):
+    """A time-major batch of episodes, [T, B, ...]."""
+
+    obs: jax.Array
+    a_pro: jax.Array
+    a_adv: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+    metrics: dict
+
+
+def adversary_action_size(env, mode: str) -> int:
+    """Internal disturbance acts on the protagonist's joints; external drives the second robot."""
+    if mode == "internal":
+        return env.action_size
+    return env.adversary_action_size
+
+
+def protagonist_action_size(env, mode: str) -> int:
+    return env.action_size if mode == "internal" else env.protagonist_action_size
+
+
+class Trainer(NamedTuple):
+    """Pure functions of one run, built by make_trainer."""
+
+    init: Any  # key -> TrainState
+    warmup: Any  # TrainState -> TrainState
+    train_chunk: Any  # TrainState -> (TrainState, metrics [iterations_per_chunk])
+    rollout: Any  # (pro_params, adv_params, obs_stats, alpha, key, source, deterministic) -> Rollout
+    pro: Any  # SAC functions of the protagonist
+    adv: Any  # SAC functions of the adversary
+
+
+def make_trainer(env, cfg: TrainConfig) -> Trainer:
+    """Builds the pure functions of a run on `env` (an advjax env object)."""
+    mode = cfg.disturbance_mode
+    obs_size = env.observation_size
+    pro_size, adv_size = protagonist_action_size(env, mode), adversary_action_size(env, mode)
+    pro = make_sac(obs_size, pro_size, cfg.protagonist)
+    adv = make_sac(obs_size, adv_size, cfg.adversary_sac())
+    T, B = env.episode_length, cfg.num_envs
+
+    def normalize(obs, stats):
+        return running_statistics.normalize(obs, stats) if cfg.normalize_obs else obs
+
+    def init(key: jax.Array) -> TrainState:
+        k_pro, k_adv, key = jax.random.split(key, 3)
+        example = Stored(
+            obs=jnp.zeros(obs_size, jnp.float32),
+            a_pro=jnp.zeros(pro_size, jnp.float32),
+            a_adv=jnp.zeros(adv_size, jnp.float32),
+            reward=jnp.zeros((), jnp.float32),
+            discount=jnp.zeros((), jnp.float32),
+            next_obs=jnp.zeros(obs_size, jnp.float32),
+        )
+        zero = jnp.zeros((), jnp.int32)
+        return TrainState(
+            pro=pro.init(k_pro),
+            adv=adv.init(k_adv),
+            buffer=replay.init_replay(example, cfg.buffer_capacity),
+            obs_stats=running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32"))),
+            alpha=jnp.asarray(cfg.alpha if cfg.algo == "adv-sac" else 0.0, jnp.float32),
+            key=key,
+            iteration=zero,
+            env_steps=zero,
+            pro_env_steps=zero,
+            adv_env_steps=zero,
+        )
+
+    def rollout(pro_params, adv_params, obs_stats, alpha, key, source: str, deterministic: bool = False,
+                random_protagonist: bool = False, env_params=None) -> Rollout:
+        """num_envs episodes from a synchronous reset; `source`, flags are static."""
+        k_reset, k_steps = jax.random.split(key)
+        reset = env.reset if env_params is None else (lambda k: env.reset(k, env_params))
+        states = jax.vmap(reset)(jax.random.split(k_reset, B))
+
+        def body(s, k):
+            k_pro, k_adv = jax.random.split(k)
+            obs = normalize(s.obs, obs_stats)
+            if random_protagonist:
+                a_pro = jax.random.uniform(k_pro, (B, pro_size), minval=-1.0, maxval=1.0)
+            else:
+                a_pro = pro.act(pro_params, obs, k_pro, deterministic)
+            learned = adv.act(adv_params, obs, k_adv, deterministic) if source == "adversary" else None
+            a_adv = disturbance.adversary_action(source, learned, (B, adv_size), k_adv)
+            s = jax.vmap(env.step)(s, disturbance.combine(mode, a_pro, a_adv, alpha))
+            return s, (a_pro, a_adv, s.reward, s.obs, s.terminated, s.metrics)
+
+        first_obs = states.obs
+        _, (a_pro, a_adv, reward, next_obs, terminated, metrics) = jax.lax.scan(
+            body, states, jax.random.split(k_steps, T)
+        )
+        obs = jnp.concatenate([first_obs[None], next_obs[:-1]], axis=0)
+        return Rollout(obs, a_pro, a_adv, reward, next_obs, terminated, metrics)
+
+    def store(ts: TrainState, r: Rollout) -> TrainState:
+        n = nstep_transitions(r.obs, r.a_pro, r.reward, r.next_obs, r.terminated, cfg.n_step,
+                              cfg.protagonist.gamma)
+        rows = Stored(obs=n.obs, a_pro=n.action, a_adv=r.a_adv, reward=n.reward, discount=n.discount,
+                      next_obs=n.next_obs)
+        rows = jax.tree.map(lambda x: x.reshape(T * B, *x.shape[2:]), rows)
+        stats = running_statistics.update(ts.obs_stats, r.obs) if cfg.normalize_obs else ts.obs_stats
+        return ts.replace(buffer=replay.insert(ts.buffer, rows), obs_stats=stats,
+                          env_steps=ts.env_steps + T * B)
+
+    def batch_for(row: Stored, learner: str, obs_stats) -> Transition:
+        if learner == "pro":
+            action, reward = row.a_pro, row.reward
+        else:
+            action = row.a_adv
+            # Consistent: SAC on -r. Literal: the critic keeps the protagonist's reward r.
+            reward = -row.reward if cfg.adversary_objective == "consistent" else row.reward
+        return Transition(obs=normalize(row.obs, obs_stats), action=action, reward=reward,
+                          discount=row.discount, next_obs=normalize(row.next_obs, obs_stats))
+
+    def learn(ts: TrainState, learner: str, key: jax.Array):
+        agent, sac = (ts.pro, pro) if learner == "pro" else (ts.adv, adv)
+        batch_size = (cfg.protagonist if learner == "pro" else cfg.adversary).batch_size
+
+        def body(a, k):
+            k_sample, k_update = jax.random.split(k)
+            row = replay.sample(ts.buffer, k_sample, batch_size)
+            return sac.update(a, batch_for(row, learner, ts.obs_stats), k_update)
+
+        agent, metrics = jax.lax.scan(body, agent, jax.random.split(key, cfg.updates_per_rollout))
+        metrics = jax.tree.map(jnp.mean, metrics)
+        return (ts.replace(pro=agent) if learner == "pro" else ts.replace(adv=agent)), metrics
+
+    def rollout_and_learn(ts: TrainState, learner: str):
+        key, k_roll, k_learn = jax.random.split(ts.key, 3)
+        r = rollout(ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, ts.alpha, k_roll,
+                    cfg.train_source)
+        ts = store(ts.replace(key=key), r)
+        ts, losses = learn(ts, learner, k_learn)
+        steps = T * B
+        if learner == "pro":
+            ts = ts.replace(pro_env_steps=ts.pro_env_steps + steps)
+        else:
+            ts = ts.replace(adv_env_steps=ts.adv_env_steps + steps)
+        return ts, {**jax.tree.map(jnp.mean, episode_summary(r)), **losses}
+
+    def phase(ts: TrainState, learner: str, n_rollouts: int):
+        ts, m = jax.lax.scan(lambda s, _: rollout_and_learn(s, learner), ts, None, length=n_rollouts)
+        return ts, jax.tree.map(jnp.mean, m)
+
+    def iteration(ts: TrainState, _):
+        metrics = {}
+        if cfg.pro_rollouts:
+            ts, m = phase(ts, "pro", cfg.pro_rollouts)
+            metrics.update({f"pro/{k}": v for k, v in m.items()})
+        if cfg.learns_adversary:
+            ts, m = phase(ts, "adv", cfg.adv_rollouts)
+            metrics.update({f"adv/{k}": v for k, v in m.items()})
+        ts = ts.replace(iteration=ts.iteration + 1)
+        metrics.update(iteration=ts.iteration, env_steps=ts.env_steps)
+        return ts, metrics
+
+    def train_chunk(ts: TrainState):
+        return jax.lax.scan(iteration, ts, None, length=cfg.iterations_per_chunk)
+
+    def warmup(ts: TrainState) -> TrainState:
+        source = "random" if cfg.train_source == "adversary" else "zero"
+
+        def body(s, _):
+            key, k = jax.random.split(s.key)
+            r = rollout(s.pro.actor_params, s.adv.actor_params, s.obs_stats, s.alpha, k, source,
+                        random_protagonist=True)
+            return store(s.replace(key=key), r), None
+
+        ts, _ = jax.lax.scan(body, ts, None, length=cfg.warmup_rollouts)
+        return ts
+
+    return Trainer(init=init, warmup=warmup, train_chunk=train_chunk, rollout=rollout, pro=pro, adv=adv)
+
+
+def episode_summary(r: Rollout) -> dict:
+    """Per-episode results of a rollout: return, and the success notions the task reports, each [B]."""
+    out = {"return": r.reward.sum(0)}
+    if "success_once" in r.metrics:
+        out["success_once"] = r.metrics["success_once"][-1]
+    if "success" in r.metrics:
+        out["success_final"] = r.metrics["success"][-1]
+    return out

@@ -1,0 +1,92 @@
+"""Raw MJX env throughput: env steps per second against the number of parallel envs, per physics profile.
+
+    python benchmarks/env_throughput.py --task DClawTurnFixed --profiles fast faithful \
+        --batch-sizes 1 64 1024 8192 32768 --out results.json
+
+Each measurement jits one `lax.scan` of `steps` batched env steps with uniform random actions, runs it once to
+compile (reported apart), then times a second run. The random actions come from a key inside the scan, so
+nothing crosses to the host while it runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
+import envs  # noqa: E402
+
+
+def make_rollout(env, steps):
+    def rollout(states, key):
+        def body(carry, _):
+            s, k = carry
+            k, sub = jax.random.split(k)
+            a = jax.random.uniform(sub, (s.obs.shape[0], env.action_size), minval=-1.0, maxval=1.0)
+            s = jax.vmap(env.step)(s, a)
+            return (s, k), s.reward.mean()
+
+        (states, _), rewards = jax.lax.scan(body, (states, key), None, length=steps)
+        return states, rewards
+
+    return jax.jit(rollout, donate_argnums=0)
+
+
+def measure(env, batch, steps, repeats=2):
+    keys = jax.random.split(jax.random.key(0), batch)
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    rollout = make_rollout(env, steps)
+    t0 = time.perf_counter()
+    states, r = rollout(states, jax.random.key(1))
+    jax.block_until_ready(r)
+    compile_s = time.perf_counter() - t0
+    best = float("inf")
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        states, r = rollout(states, jax.random.key(2 + i))
+        jax.block_until_ready(r)
+        best = min(best, time.perf_counter() - t0)
+    return {"batch": batch, "steps": steps, "compile_s": compile_s, "run_s": best, "steps_per_s": batch * steps / best}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", default="DClawTurnFixed")
+    p.add_argument("--profiles", nargs="+", default=["fast", "faithful"])
+    p.add_argument("--batch-sizes", nargs="+", type=int, default=[1, 64, 1024, 4096, 8192, 16384, 32768])
+    p.add_argument("--steps", type=int, default=40, help="env steps per timed scan")
+    p.add_argument("--max-env-steps", type=float, default=2e6,
+                   help="shrink the scan for big batches so one timing is at most this many env steps")
+    p.add_argument("--max-seconds", type=float, default=60.0,
+                   help="skip larger batches of a profile once one timing takes longer than this")
+    p.add_argument("--impl", default="jax", help="MJX backend: jax or warp")
+    p.add_argument("--out", default=None, help="write the results as JSON here")
+    args = p.parse_args(argv)
+    results = {"device": str(jax.devices()[0].device_kind), "platform": platform.platform(),
+               "jax": jax.__version__, "task": args.task, "impl": args.impl, "rows": []}
+    print(f"device: {results['device']}  task: {args.task}  impl: {args.impl}", flush=True)
+    for profile in args.profiles:
+        env = envs.make(args.task, physics=profile, impl=args.impl)
+        for batch in args.batch_sizes:
+            steps = max(1, min(args.steps, int(args.max_env_steps // batch)))
+            row = {"profile": profile, **measure(env, batch, steps)}
+            results["rows"].append(row)
+            print(f"{profile:9s} batch {batch:6d} steps {steps:3d}: {row['steps_per_s']:12.0f} env steps/s "
+                  f"(compile {row['compile_s']:.1f} s)", flush=True)
+            if args.out:
+                with open(args.out, "w") as f:
+                    json.dump(results, f, indent=1)
+            if row["run_s"] > args.max_seconds:
+                print(f"{profile}: stopping at batch {batch} (one timing took {row['run_s']:.0f} s)")
+                break
+    return results
+
+
+if __name__ == "__main__":
+    main()

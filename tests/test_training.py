@@ -1,0 +1,242 @@
+"""Adv-SAC training: disturbance, traced alpha, no host transfers, determinism, resume, learning, CLI errors."""
+
+import dataclasses
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+import train as train_cli
+from advjax import checkpoint, disturbance
+from advjax.evaluation import evaluate_policies, make_evaluator
+from advjax.policy import load_policy
+from advjax.sac import SACConfig
+from advjax.training import TrainConfig, make_trainer
+
+SMALL_SAC = SACConfig(hidden=(32, 32), critic_hidden=(32, 32), batch_size=128, gamma=0.9, actor_lr=1e-3,
+                      critic_lr=1e-3, alpha_lr=1e-3, init_temperature=0.05)
+
+
+def point_config(**kw):
+    base = dict(task="PointReach", algo="adv-sac", alpha=0.5, num_envs=16, iterations=4, iterations_per_chunk=2,
+                updates_per_rollout=16, buffer_capacity=4096, protagonist=SMALL_SAC, adversary=SMALL_SAC)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def leaves_equal(a, b):
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+# ---- disturbance -------------------------------------------------------------------------------------------
+def test_alpha_zero_is_exactly_the_undisturbed_action():
+    rng = np.random.default_rng(0)
+    a_pro = jnp.asarray(rng.uniform(-1, 1, (64, 9)), jnp.float32)
+    a_adv = jnp.asarray(rng.uniform(-1, 1, (64, 9)), jnp.float32)
+    np.testing.assert_array_equal(np.asarray(disturbance.combine("internal", a_pro, a_adv, jnp.float32(0))),
+                                  np.asarray(a_pro))
+    mixed = disturbance.combine("internal", a_pro, a_adv, jnp.float32(0.6))
+    np.testing.assert_allclose(np.asarray(mixed), np.clip(np.asarray(a_pro) + 0.6 * np.asarray(a_adv), -1, 1),
+                               rtol=1e-6)
+    ext = disturbance.combine("external", a_pro[:, :4], a_adv[:, :4], jnp.float32(1))
+    assert ext.shape == (64, 8)
+
+
+def test_random_source_is_uniform_in_unit_box():
+    a = np.asarray(disturbance.adversary_action("random", None, (20000, 3), jax.random.key(0)))
+    assert a.min() >= -1 and a.max() <= 1 and abs(a.mean()) < 0.02 and abs(a.std() - 1 / np.sqrt(3)) < 0.01
+    assert np.all(np.asarray(disturbance.adversary_action("zero", None, (5, 3), jax.random.key(0))) == 0)
+
+
+@pytest.fixture(scope="module")
+def point_trainer():
+    cfg = point_config()
+    env = envs.make("PointReach")
+    tr = make_trainer(env, cfg)
+    ts = jax.jit(tr.warmup)(jax.jit(tr.init)(jax.random.key(0)))
+    return env, cfg, tr, ts
+
+
+def test_rollout_alpha_zero_equals_no_disturbance_and_obs_chain(point_trainer):
+    env, cfg, tr, ts = point_trainer
+    roll = jax.jit(tr.rollout, static_argnames=("source", "deterministic", "random_protagonist"))
+    args = (ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats)
+    with_adv = roll(*args, jnp.float32(0.0), jax.random.key(3), source="adversary")
+    none = roll(*args, jnp.float32(0.0), jax.random.key(3), source="zero")
+    np.testing.assert_array_equal(np.asarray(with_adv.next_obs), np.asarray(none.next_obs))
+    disturbed = roll(*args, jnp.float32(0.5), jax.random.key(3), source="adversary")
+    assert not np.allclose(np.asarray(disturbed.next_obs), np.asarray(none.next_obs))
+    # Episode-synchronous: each step's obs is the previous step's true next obs, never a reset.
+    np.testing.assert_array_equal(np.asarray(none.obs[1:]), np.asarray(none.next_obs[:-1]))
+
+
+def test_changing_alpha_does_not_retrace_and_chunk_has_no_host_transfers(point_trainer):
+    env, cfg, tr, ts = point_trainer
+    traces = []
+
+    def chunk(s):
+        traces.append(1)
+        return tr.train_chunk(s)
+
+    chunk = jax.jit(chunk)
+    ts1, m1 = chunk(ts)
+    ts2 = ts1.replace(alpha=jnp.float32(0.9))
+    with jax.transfer_guard("disallow"):
+        ts3, m3 = chunk(ts2)
+        jax.block_until_ready(ts3)
+    assert len(traces) == 1
+    assert int(ts3.iteration) == 2 * cfg.iterations_per_chunk
+
+
+def test_evaluator_vmap_over_alpha_equals_each_alpha_alone(point_trainer):
+    env, cfg, tr, ts = point_trainer
+    ev = make_evaluator(env, cfg, episodes=8)
+    args = (ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats)
+    alphas = jnp.asarray([0.0, 0.3, 0.9])
+    many = ev(*args, alphas, jax.random.key(1), "random")
+    for i, a in enumerate(alphas):
+        one = ev(*args, alphas[i : i + 1], jax.random.key(1), "random")
+        np.testing.assert_allclose(np.asarray(many["return"][i]), np.asarray(one["return"][0]), rtol=1e-5)
+    zero = ev(*args, jnp.asarray([0.0]), jax.random.key(1), "zero")
+    np.testing.assert_allclose(np.asarray(many["return"][0]), np.asarray(zero["return"][0]), rtol=1e-6)
+
+
+# ---- determinism and resume ------------------------------------------------------------------------------
+def test_same_seed_same_metrics_and_resume_equals_uninterrupted(tmp_path):
+    cfg = point_config()
+    ts_a, hist_a, *_ = train_cli.train(cfg, str(tmp_path / "a"), quiet=True, log=lambda *a: None)
+    ts_b, hist_b, *_ = train_cli.train(cfg, str(tmp_path / "b"), quiet=True, log=lambda *a: None)
+    key = lambda h: [{k: v for k, v in r.items() if k not in ("chunk_seconds", "steps_per_s")} for r in h]  # noqa
+    assert key(hist_a) == key(hist_b)
+    assert leaves_equal(ts_a.pro.actor_params, ts_b.pro.actor_params)
+    ts_c, hist_c, *_ = train_cli.train(dataclasses.replace(cfg, seed=1), str(tmp_path / "c"), quiet=True,
+                                       log=lambda *a: None)
+    assert key(hist_c) != key(hist_a)
+    # Interrupted after one chunk, then resumed from its checkpoint: identical to the straight run.
+    d = str(tmp_path / "d")
+    _, first, *_ = train_cli.train(cfg, d, max_chunks=1, quiet=True, log=lambda *a: None)
+    ts_d, second, *_ = train_cli.train(cfg, d, resume=True, quiet=True, log=lambda *a: None)
+    assert key(first + second) == key(hist_a)
+    assert leaves_equal(
+        (ts_d.pro, ts_d.adv, ts_d.buffer, jax.random.key_data(ts_d.key)),
+        (ts_a.pro, ts_a.adv, ts_a.buffer, jax.random.key_data(ts_a.key)))
+    # The policy export runs without JAX and matches the deterministic JAX policy.
+    policy = load_policy(os.path.join(d, "policy_protagonist.npz"))
+    env = envs.make("PointReach")
+    obs = np.random.default_rng(0).uniform(-1, 1, (5, 2)).astype(np.float32)
+    sac = make_trainer(env, cfg).pro
+    jax_action = sac.act(ts_d.pro.actor_params, jnp.asarray(obs), jax.random.key(0), deterministic=True)
+    np.testing.assert_allclose(policy(obs), np.asarray(jax_action), atol=1e-5)
+    assert policy.meta["role"] == "protagonist" and policy.meta["task"] == "PointReach"
+
+
+def test_nan_stops_training_naming_agent_and_keeps_last_checkpoint(tmp_path, monkeypatch):
+    cfg = point_config()
+    d = str(tmp_path / "nan")
+    good, *_ = train_cli.train(cfg, d, max_chunks=1, quiet=True, log=lambda *a: None)
+    import advjax.training as training
+
+    real = training.make_trainer
+
+    def poisoned(env, c):
+        tr = real(env, c)
+
+        def chunk(ts):
+            ts, m = tr.train_chunk(ts)
+            bad = jax.tree.map(lambda x: x * jnp.nan, ts.adv.critic_params)
+            return ts.replace(adv=ts.adv.replace(critic_params=bad)), m
+
+        return tr._replace(train_chunk=chunk)
+
+    monkeypatch.setattr(training, "make_trainer", poisoned)
+    with pytest.raises(FloatingPointError, match="adversary"):
+        train_cli.train(cfg, d, resume=True, quiet=True, log=lambda *a: None)
+    monkeypatch.setattr(training, "make_trainer", real)
+    ck = checkpoint.Checkpoints(d)
+    assert ck.latest_step() == cfg.iterations_per_chunk
+    env = envs.make("PointReach")
+    restored = ck.restore(jax.jit(make_trainer(env, cfg).init)(jax.random.key(0)))
+    assert leaves_equal(restored.adv.critic_params, good.adv.critic_params)
+
+
+# ---- learning ----------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def learned(tmp_path_factory):
+    d = tmp_path_factory.mktemp("learn")
+    runs = {}
+    for algo in ("sac", "adv-sac"):
+        cfg = point_config(algo=algo, iterations=30, iterations_per_chunk=10, updates_per_rollout=24)
+        ts, hist, env, tr = train_cli.train(cfg, str(d / algo), quiet=True, log=lambda *a: None)
+        runs[algo] = (cfg, ts, env)
+    return runs
+
+
+def test_sac_learns_point_reach_far_beyond_random(learned):
+    cfg, ts, env = learned["sac"]
+    ev = make_evaluator(env, cfg, episodes=64)
+    res = evaluate_policies(ev, ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, [0.0], ["zero"])
+    untrained = jax.jit(make_trainer(env, cfg).init)(jax.random.key(5))
+    base = evaluate_policies(ev, untrained.pro.actor_params, untrained.adv.actor_params, ts.obs_stats, [0.0],
+                             ["zero"])
+    # Random/untrained policies score about -7 here; reaching the origin fast scores about -1.6.
+    assert base["zero"]["return"][0] < -4.5
+    assert res["zero"]["return"][0] > -3.0
+    assert res["zero"]["success_once"][0] > 0.8
+
+
+def test_trained_adversary_hurts_more_than_noise_of_same_alpha(learned):
+    cfg, ts, env = learned["adv-sac"]
+    ev = make_evaluator(env, cfg, episodes=64)
+    res = evaluate_policies(ev, ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, [0.5],
+                            ["zero", "random", "adversary"])
+    clean, noise, adv = (res[s]["return"][0] for s in ("zero", "random", "adversary"))
+    assert adv < noise - 1.0, (clean, noise, adv)
+    assert noise < clean + 0.5
+
+
+# ---- command line ------------------------------------------------------------------------------------------
+def _error(capsys, argv, code):
+    assert train_cli.main(argv) == code
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "\n" not in err
+    return err
+
+
+def test_cli_bad_input_fails_fast_with_one_line(capsys, tmp_path):
+    assert "unknown task" in _error(capsys, ["--task", "Nope", "--out", str(tmp_path / "x")], 2)
+    assert "unknown algo" in _error(capsys, ["--algo", "ppo", "--out", str(tmp_path / "x")], 2)
+    assert "alpha" in _error(capsys, ["--alpha", "-0.1", "--out", str(tmp_path / "x")], 2)
+    assert "alpha" in _error(capsys, ["--alpha", "nan", "--out", str(tmp_path / "x")], 2)
+    assert "larger than buffer_capacity" in _error(
+        capsys, ["--batch-size", "512", "--buffer-capacity", "256", "--out", str(tmp_path / "x")], 2)
+    assert "not a run directory" in _error(capsys, ["--resume", str(tmp_path / "missing")], 2)
+    assert not os.path.exists(tmp_path / "x")
+
+
+def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, tmp_path):
+    d = str(tmp_path / "run")
+    args = ["--task", "PointReach", "--iterations", "2", "--num-envs", "8", "--out", d, "--quiet"]
+    assert train_cli.main(args) == 0
+    capsys.readouterr()
+    err = _error(capsys, ["--resume", d, "--num-envs", "16"], 2)
+    assert "num_envs" in err
+    with open(os.path.join(d, "config.json")) as f:
+        saved = json.load(f)
+    # A checkpoint whose shapes do not match the config is refused, and the files are left untouched.
+    saved["config"]["protagonist"]["hidden"] = [8]
+    with open(os.path.join(d, "config.json"), "w") as f:
+        json.dump(saved, f)
+    before = sorted(os.listdir(os.path.join(d, "checkpoints")))
+    assert "cannot be restored" in _error(capsys, ["--resume", d, "--iterations", "4"], 1)
+    assert sorted(os.listdir(os.path.join(d, "checkpoints"))) == before
+    with open(os.path.join(d, "config.json"), "w") as f:
+        f.write("{not json")
+    assert "corrupt" in _error(capsys, ["--resume", d], 2)
+    bad_policy = tmp_path / "p.npz"
+    bad_policy.write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="not a readable advjax policy"):
+        load_policy(str(bad_policy))

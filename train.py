@@ -1,0 +1,264 @@
+"""Train Adv-SAC (protagonist + adversary) or the normal-SAC baseline on an advjax task.
+
+    python train.py --task DClawTurnFixed --algo adv-sac --alpha 0.6
+    python train.py --task DClawTurnFixed --algo sac --preset gpu --out runs/sac
+    python train.py --resume runs/sac --iterations 96
+
+Presets: `tiny` (default; a few minutes on a laptop CPU), `paper` (the paper's settings: 100-episode
+phases, batch 256, one update per env step, about 1M env steps per agent), `gpu` (the same env-step budget
+spread over 512 parallel envs with large batches). Every field of the preset can be overridden by a flag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+
+PRESETS = {
+    "tiny": dict(num_envs=16, pro_rollouts=1, adv_rollouts=1, iterations=6, iterations_per_chunk=2,
+                 updates_per_rollout=64, warmup_rollouts=1, buffer_capacity=32_768,
+                 sac=dict(hidden=(64, 64), critic_hidden=(64, 64), batch_size=256)),
+    "paper": dict(num_envs=100, pro_rollouts=1, adv_rollouts=1, iterations=250, iterations_per_chunk=10,
+                  updates_per_rollout=4000, warmup_rollouts=3, buffer_capacity=1_000_000,
+                  sac=dict(batch_size=256, actor_lr=3e-4, critic_lr=3e-4, alpha_lr=3e-4, gamma=0.99,
+                           tau=0.005, init_temperature=0.2)),
+    "gpu": dict(num_envs=512, pro_rollouts=1, adv_rollouts=1, iterations=48, iterations_per_chunk=8,
+                updates_per_rollout=512, warmup_rollouts=1, buffer_capacity=1_000_000,
+                sac=dict(batch_size=4096, layer_norm=True, tau=0.01, init_temperature=0.2)),
+}
+
+
+class UsageError(Exception):
+    """Bad input: reported as one line, exit status 2."""
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", default=None, help="DClawTurnFixed (default) or PointReach (a tiny test task)")
+    p.add_argument("--algo", default=None, help="adv-sac (default) or sac (adversary locked to zero)")
+    p.add_argument("--alpha", type=float, default=None, help="disturbance amplitude for adv-sac (default 0.6)")
+    p.add_argument("--preset", default="tiny", help=f"one of {', '.join(PRESETS)} (default tiny)")
+    p.add_argument("--seed", type=int, default=None, help="PRNG seed (default 0)")
+    p.add_argument("--out", default=None, help="run directory (default runs/<task>-<algo>-<preset>-s<seed>)")
+    p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR exactly")
+    p.add_argument("--iterations", type=int, default=None, help="protagonist+adversary iterations in total")
+    p.add_argument("--num-envs", type=int, default=None, help="parallel envs (one rollout = that many episodes)")
+    p.add_argument("--updates-per-rollout", type=int, default=None, help="gradient steps after each rollout")
+    p.add_argument("--batch-size", type=int, default=None, help="SAC batch size of both agents")
+    p.add_argument("--buffer-capacity", type=int, default=None, help="replay rows (transitions)")
+    p.add_argument("--physics", default=None, help="physics profile of the task (default fast)")
+    p.add_argument("--adversary-objective", default=None,
+                   help="consistent (default: SAC on -r) or literal (the paper's minimise-Q form)")
+    p.add_argument("--n-step", type=int, default=None, help="n-step returns (default 1)")
+    p.add_argument("--no-save-buffer", action="store_true",
+                   help="leave the replay buffer out of checkpoints (smaller; resume is then not exact)")
+    p.add_argument("--max-chunks", type=int, default=None,
+                   help="stop after this many chunks in this invocation (resume later with --resume)")
+    p.add_argument("--eval-episodes", type=int, default=0,
+                   help="after training, evaluate with this many episodes per condition (0: skip)")
+    p.add_argument("--quiet", action="store_true", help="print only the final summary")
+    return p.parse_args(argv)
+
+
+def build_config(args):
+    from advjax.sac import SACConfig
+    from advjax.training import TrainConfig
+
+    if args.preset not in PRESETS:
+        raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
+    preset = dict(PRESETS[args.preset])
+    sac = dict(preset.pop("sac"))
+    if args.batch_size is not None:
+        sac["batch_size"] = args.batch_size
+    flags = dict(task=args.task, algo=args.algo, alpha=args.alpha, seed=args.seed, iterations=args.iterations,
+                 num_envs=args.num_envs, updates_per_rollout=args.updates_per_rollout,
+                 buffer_capacity=args.buffer_capacity, physics=args.physics,
+                 adversary_objective=args.adversary_objective, n_step=args.n_step)
+    fields = {**preset, **{k: v for k, v in flags.items() if v is not None}}
+    if args.iterations is not None and fields["iterations"] % fields["iterations_per_chunk"]:
+        fields["iterations_per_chunk"] = math.gcd(fields["iterations"], fields["iterations_per_chunk"])
+    import envs
+
+    task = fields.get("task", "DClawTurnFixed")
+    if task not in envs.task_names():
+        raise UsageError(f"unknown task {task!r}; choose one of {', '.join(envs.task_names())}")
+    try:
+        return TrainConfig(protagonist=SACConfig(**sac), adversary=SACConfig(**sac), **fields)
+    except (ValueError, TypeError) as e:
+        raise UsageError(str(e)) from None
+
+
+def resumed_config(args):
+    """The checkpoint's config; flags may only extend the run (--iterations), nothing else."""
+    from advjax import checkpoint
+
+    try:
+        saved, options = checkpoint.read_config(args.resume)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    given = {k: v for k, v in vars(args).items() if v is not None and k in _CONFIG_FLAGS}
+    if given or args.batch_size is not None:
+        requested = build_config(args)
+        bad = checkpoint.incompatible_fields(saved, requested)
+        explicit = [b for b in bad if b in given or (b in ("protagonist", "adversary") and args.batch_size)]
+        if explicit:
+            b = explicit[0]
+            raise UsageError(
+                f"--resume {args.resume}: the checkpoint was made with {b}={getattr(saved, b)!r} but "
+                f"{b}={getattr(requested, b)!r} was asked; drop that flag or start a new run with --out"
+            )
+    if args.iterations is not None:
+        per_chunk = math.gcd(args.iterations, saved.iterations_per_chunk)
+        if per_chunk != saved.iterations_per_chunk:
+            raise UsageError(f"--iterations must be a multiple of {saved.iterations_per_chunk} to resume this run")
+        saved = dataclasses.replace(saved, iterations=args.iterations)
+    return saved, options
+
+
+_CONFIG_FLAGS = ("task", "algo", "alpha", "seed", "num_envs", "updates_per_rollout", "buffer_capacity",
+                 "physics", "adversary_objective", "n_step")
+
+
+def format_line(m: dict, steps_per_s: float) -> str:
+    def g(k, fmt="{:.1f}"):
+        return fmt.format(m[k]) if k in m else "-"
+
+    parts = [f"it {int(m['iteration']):4d}", f"env steps {int(m['env_steps']):9d}",
+             f"pro return {g('pro/return')}", f"pro success {g('pro/success_once', '{:.2f}')}",
+             f"pro Qloss {g('pro/critic_loss', '{:.3g}')}", f"pro T {g('pro/temperature', '{:.3g}')}"]
+    if "adv/return" in m:
+        parts += [f"adv return {g('adv/return')}", f"adv Qloss {g('adv/critic_loss', '{:.3g}')}"]
+    parts.append(f"{steps_per_s:,.0f} steps/s")
+    return " | ".join(parts)
+
+
+def first_non_finite(ts, metrics):
+    """(agent, what) for the first NaN/inf in losses or parameters, or None."""
+    import jax
+    import numpy as np
+
+    for name, values in metrics.items():
+        bad = ~np.isfinite(np.asarray(values))
+        if bad.any():
+            agent = "protagonist" if name.startswith("pro/") else "adversary"
+            return agent, name.split("/", 1)[-1], int(np.argmax(bad))
+    for agent, state in (("protagonist", ts.pro), ("adversary", ts.adv)):
+        leaves = jax.tree.leaves((state.actor_params, state.critic_params, state.log_alpha))
+        if not all(bool(jax.numpy.isfinite(x).all()) for x in leaves):
+            return agent, "parameters", -1
+    return None
+
+
+def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max_chunks=None,
+          quiet: bool = False, log=print):
+    """Runs (or resumes) training into `run_dir`; returns (final TrainState, list of per-iteration metrics)."""
+    import jax
+    import numpy as np
+    from tensorboardX import SummaryWriter
+
+    import envs
+    from advjax import checkpoint
+    from advjax.training import budget, make_trainer
+
+    env_kwargs = {"physics": cfg.physics} if cfg.task != "PointReach" else {}
+    env = envs.make(cfg.task, **env_kwargs)
+    trainer = make_trainer(env, cfg)
+    ckpts = checkpoint.Checkpoints(run_dir, include_buffer=save_buffer)
+    ts = jax.jit(trainer.init)(jax.random.key(cfg.seed))
+    if resume:
+        ts = ckpts.restore(ts)
+        log(f"resumed {run_dir} at iteration {int(ts.iteration)} ({int(ts.env_steps)} env steps)")
+    else:
+        checkpoint.write_config(run_dir, cfg, {"save_buffer": save_buffer})
+        b = budget(cfg, env.episode_length)
+        log(f"{cfg.task} {cfg.algo} alpha={cfg.alpha}: {cfg.iterations} iterations, {b['pro_env_steps']:,} "
+            f"protagonist and {b['adv_env_steps']:,} adversary env steps, {b['pro_updates']:,}+"
+            f"{b['adv_updates']:,} updates, into {run_dir}")
+        t0 = time.perf_counter()
+        ts = jax.block_until_ready(jax.jit(trainer.warmup, donate_argnums=0)(ts))
+        log(f"warmup: {int(ts.env_steps):,} random env steps in {time.perf_counter() - t0:.1f} s (with compile)")
+    chunk = jax.jit(trainer.train_chunk, donate_argnums=0)
+    writer = SummaryWriter(run_dir)
+    history = []
+    done_chunks = int(ts.iteration) // cfg.iterations_per_chunk
+    total_chunks = cfg.iterations // cfg.iterations_per_chunk
+    ran = 0
+    with open(os.path.join(run_dir, "metrics.jsonl"), "a") as jsonl:
+        for c in range(done_chunks, total_chunks):
+            if max_chunks is not None and ran >= max_chunks:
+                break
+            steps_before, t0 = int(ts.env_steps), time.perf_counter()
+            ts, metrics = chunk(ts)
+            metrics = jax.device_get(metrics)
+            secs = time.perf_counter() - t0
+            rate = (int(ts.env_steps) - steps_before) / secs
+            bad = first_non_finite(ts, metrics)
+            if bad:
+                agent, what, i = bad
+                it = int(metrics["iteration"][max(i, 0)])
+                raise FloatingPointError(
+                    f"non-finite {what} of the {agent} at iteration {it}; stopped without saving, the last "
+                    f"good checkpoint in {run_dir}/checkpoints is intact (lower the learning rates or "
+                    f"enable --n-step/LayerNorm and resume)"
+                )
+            for i in range(cfg.iterations_per_chunk):
+                row = {k: float(np.asarray(v)[i]) for k, v in metrics.items()}
+                row.update(chunk_seconds=secs, steps_per_s=rate)
+                history.append(row)
+                jsonl.write(json.dumps(row) + "\n")
+                for k, v in row.items():
+                    writer.add_scalar(k, v, int(row["env_steps"]))
+                if not quiet:
+                    log(format_line(row, rate))
+            jsonl.flush()
+            ckpts.save(int(ts.iteration), ts)
+            checkpoint.export_policies(run_dir, ts, cfg, env)
+            ran += 1
+    writer.close()
+    return ts, history, env, trainer
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    try:
+        if args.resume:
+            cfg, options = resumed_config(args)
+            run_dir, save_buffer = args.resume, options.get("save_buffer", True)
+        else:
+            cfg = build_config(args)
+            run_dir = args.out or os.path.join("runs", f"{cfg.task}-{cfg.algo}-{args.preset}-s{cfg.seed}")
+            save_buffer = not args.no_save_buffer
+            if os.path.exists(os.path.join(run_dir, "config.json")):
+                raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
+        t0 = time.perf_counter()
+        ts, history, env, trainer = train(cfg, run_dir, resume=bool(args.resume), save_buffer=save_buffer,
+                                          max_chunks=args.max_chunks, quiet=args.quiet)
+        print(f"trained to iteration {int(ts.iteration)} ({int(ts.env_steps):,} env steps) in "
+              f"{time.perf_counter() - t0:.1f} s; checkpoints and policies in {run_dir}")
+        if args.eval_episodes:
+            from advjax.evaluation import evaluate_run_state, format_table
+
+            results = evaluate_run_state(env, trainer, ts, cfg, episodes=args.eval_episodes)
+            with open(os.path.join(run_dir, "eval.json"), "w") as f:
+                json.dump(results, f, indent=1)
+            print(format_table(results))
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except (FloatingPointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted; the last checkpoint is kept (continue with --resume)", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
