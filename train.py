@@ -60,6 +60,8 @@ def parse_args(argv):
                    help="leave the replay buffer out of checkpoints (smaller; resume is then not exact)")
     p.add_argument("--max-chunks", type=int, default=None,
                    help="stop after this many chunks in this invocation (resume later with --resume)")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                   help="stop cleanly (checkpoint kept) after the first chunk that ends past this wall-clock")
     p.add_argument("--eval-episodes", type=int, default=0,
                    help="after training, evaluate with this many episodes per condition (0: skip)")
     p.add_argument("--quiet", action="store_true", help="print only the final summary")
@@ -156,7 +158,7 @@ def first_non_finite(ts, metrics):
 
 
 def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max_chunks=None,
-          quiet: bool = False, log=print):
+          quiet: bool = False, log=print, time_limit=None):
     """Runs (or resumes) training into `run_dir`; returns (final TrainState, list of per-iteration metrics)."""
     import jax
     import numpy as np
@@ -183,7 +185,10 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
         t0 = time.perf_counter()
         ts = jax.block_until_ready(jax.jit(trainer.warmup, donate_argnums=0)(ts))
         log(f"warmup: {int(ts.env_steps):,} random env steps in {time.perf_counter() - t0:.1f} s (with compile)")
-    chunk = jax.jit(trainer.train_chunk, donate_argnums=0)
+    t0 = time.perf_counter()
+    chunk = jax.jit(trainer.train_chunk, donate_argnums=0).lower(ts).compile()
+    log(f"compiled the training chunk in {time.perf_counter() - t0:.1f} s")
+    started = time.perf_counter()
     writer = SummaryWriter(run_dir)
     history = []
     done_chunks = int(ts.iteration) // cfg.iterations_per_chunk
@@ -192,6 +197,9 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
     with open(os.path.join(run_dir, "metrics.jsonl"), "a") as jsonl:
         for c in range(done_chunks, total_chunks):
             if max_chunks is not None and ran >= max_chunks:
+                break
+            if time_limit is not None and time.perf_counter() - started > time_limit:
+                log(f"time limit reached after iteration {int(ts.iteration)}; continue with --resume {run_dir}")
                 break
             steps_before, t0 = int(ts.env_steps), time.perf_counter()
             ts, metrics = chunk(ts)
@@ -238,7 +246,8 @@ def main(argv=None):
                 raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
         t0 = time.perf_counter()
         ts, history, env, trainer = train(cfg, run_dir, resume=bool(args.resume), save_buffer=save_buffer,
-                                          max_chunks=args.max_chunks, quiet=args.quiet)
+                                          max_chunks=args.max_chunks, quiet=args.quiet,
+                                          time_limit=args.time_limit)
         print(f"trained to iteration {int(ts.iteration)} ({int(ts.env_steps):,} env steps) in "
               f"{time.perf_counter() - t0:.1f} s; checkpoints and policies in {run_dir}")
         if args.eval_episodes:
