@@ -12,6 +12,7 @@ of --adversary-from). All amplitudes of a source are one vmapped, compiled call.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -31,34 +32,87 @@ def parse_floats(text: str, what: str) -> list[float]:
     return values
 
 
-def load_run(run_dir: str):
-    """(cfg, env, TrainState) of the latest checkpoint of `run_dir`."""
-    import jax
+@dataclasses.dataclass
+class Policy:
+    """A protagonist or adversary actor loaded from a run directory or a policy export."""
 
-    import envs
+    source: str  # the path it came from
+    task: str
+    physics: str
+    algo: str
+    train_alpha: float
+    disturbance_mode: str
+    hidden: tuple  # actor hidden widths
+    actor_params: object
+    obs_mean_std: object  # brax NestedMeanStd, or None when training did not normalise
+    env_steps: int
+    adversary: "Policy | None" = None  # the run's own adversary (Adv-SAC runs)
+    can_sample: bool = True  # False for exports without a log-std head: use them deterministically
+
+
+def load(path: str, role: str = "protagonist") -> Policy:
+    """A run directory (its latest checkpoint) or an exported `policy_*.npz`."""
+    import jax
+    import numpy as np
+    from brax.training.acme.running_statistics import NestedMeanStd
+
     from advjax import checkpoint
+    from advjax.policy import actor_params_from_export, load_policy
+
+    if path.endswith(".npz"):
+        if not os.path.isfile(path):
+            raise UsageError(f"policy export {path} does not exist")
+        pol = load_policy(path)
+        m = pol.meta
+        stats = None
+        if np.any(pol.obs_mean != 0) or np.any(pol.obs_std != 1):
+            stats = NestedMeanStd(mean=pol.obs_mean, std=pol.obs_std)
+        return Policy(path, m["task"], m["physics"], m["algo"], m["alpha"], m["disturbance_mode"],
+                      tuple(k.shape[1] for k, _ in pol.hidden), actor_params_from_export(pol), stats,
+                      m.get("env_steps", -1), can_sample=pol.log_std_head is not None)
+    if not os.path.isdir(path):
+        raise UsageError(f"run directory {path} does not exist")
+    import envs
     from advjax.training import make_trainer
 
     try:
-        cfg, options = checkpoint.read_config(run_dir)
+        cfg, options = checkpoint.read_config(path)
     except ValueError as e:
         raise UsageError(str(e)) from None
     env = envs.make(cfg.task, **({"physics": cfg.physics} if cfg.task != "PointReach" else {}))
     template = jax.jit(make_trainer(env, cfg).init)(jax.random.key(cfg.seed))
-    ckpts = checkpoint.Checkpoints(run_dir, include_buffer=options.get("save_buffer", True))
-    return cfg, env, ckpts.restore(template)
+    ts = checkpoint.Checkpoints(path, include_buffer=options.get("save_buffer", True)).restore(template)
+    stats = NestedMeanStd(mean=ts.obs_stats.mean, std=ts.obs_stats.std) if cfg.normalize_obs else None
+    common = (cfg.task, cfg.physics, cfg.algo, cfg.alpha, cfg.disturbance_mode)
+    pro = Policy(path, *common, cfg.protagonist.hidden, ts.pro.actor_params, stats, int(ts.env_steps))
+    if cfg.algo == "adv-sac":
+        pro.adversary = Policy(path, *common, cfg.adversary.hidden, ts.adv.actor_params, stats, int(ts.env_steps))
+    return pro
+
+
+def evaluation_config(pro: Policy, adv: Policy | None):
+    from advjax.sac import SACConfig
+    from advjax.training import TrainConfig
+
+    return TrainConfig(task=pro.task, physics=pro.physics, algo=pro.algo, alpha=pro.train_alpha,
+                       disturbance_mode=pro.disturbance_mode, normalize_obs=pro.obs_mean_std is not None,
+                       protagonist=SACConfig(hidden=pro.hidden),
+                       adversary=SACConfig(hidden=adv.hidden if adv else pro.hidden))
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("runs", nargs="+", help="run directories made by train.py")
+    p.add_argument("runs", nargs="+", help="run directories made by train.py, or exported policy_*.npz files")
     p.add_argument("--adversary-from", default=None,
-                   help="run whose adversary attacks every protagonist (default: each Adv-SAC run's own)")
+                   help="run (or policy_adversary.npz) whose adversary attacks every protagonist "
+                        "(default: each Adv-SAC run's own)")
     p.add_argument("--alphas", default="0,0.5,0.8,1.0", help="comma-separated amplitudes (default Table I's)")
     p.add_argument("--sources", default="zero,random,adversary", help="disturbance sources to evaluate")
     p.add_argument("--episodes", type=int, default=100, help="episodes per condition (default 100)")
     p.add_argument("--seed", type=int, default=0, help="evaluation key (the same for every policy)")
+    p.add_argument("--deterministic-adversary", action="store_true",
+                   help="the adversary acts with tanh(mean) instead of sampling its policy")
     p.add_argument("--out", default=None, help="write all results as JSON here (and a .md table beside it)")
     args = p.parse_args(argv)
     try:
@@ -74,29 +128,38 @@ def main(argv=None):
                 raise UsageError(f"unknown condition {s!r}; choose from {', '.join(disturbance.SOURCES)}")
         if args.episodes < 1:
             raise UsageError("--episodes must be >= 1")
-        for d in args.runs + ([args.adversary_from] if args.adversary_from else []):
-            if not os.path.isdir(d):
-                raise UsageError(f"run directory {d} does not exist")
-        adversary = load_run(args.adversary_from) if args.adversary_from else None
+        import envs
+
+        shared_adv = None
+        if args.adversary_from:
+            shared_adv = load(args.adversary_from, "adversary")
+            shared_adv = shared_adv.adversary or shared_adv
         results = []
-        for run_dir in args.runs:
-            cfg, env, ts = load_run(run_dir)
-            adv_cfg, _, adv_ts = adversary if adversary else (cfg, env, ts)
-            if adv_cfg.task != cfg.task:
-                raise UsageError(f"{args.adversary_from} is a {adv_cfg.task} run, {run_dir} is {cfg.task}")
+        for path in args.runs:
+            pro = load(path)
+            adv = shared_adv or pro.adversary
+            if adv is not None and adv.task != pro.task:
+                raise UsageError(f"the adversary is a {adv.task} policy but {path} is {pro.task}")
             run_sources = list(sources)
-            if "adversary" in run_sources and adv_cfg.algo != "adv-sac":
-                print(f"note: {run_dir} has no trained adversary (pass --adversary-from); skipping that source",
+            if "adversary" in run_sources and adv is None:
+                print(f"note: {path} has no trained adversary (pass --adversary-from); skipping that source",
                       file=sys.stderr)
                 run_sources.remove("adversary")
-            ev = make_evaluator(env, cfg, args.episodes)
-            res = evaluate_policies(ev, ts.pro.actor_params, adv_ts.adv.actor_params, ts.obs_stats, alphas,
-                                    run_sources, args.seed)
-            res.update(run=run_dir, task=cfg.task, algo=cfg.algo, train_alpha=cfg.alpha,
-                       adversary_from=args.adversary_from or run_dir, iteration=int(ts.iteration),
-                       env_steps=int(ts.env_steps))
+            cfg = evaluation_config(pro, adv)
+            env = envs.make(cfg.task, **({"physics": cfg.physics} if cfg.task != "PointReach" else {}))
+            adv_det = args.deterministic_adversary or (adv is not None and not adv.can_sample)
+            if adv is not None and not adv.can_sample and not args.deterministic_adversary:
+                print(f"note: {adv.source} has no log-std head; its adversary acts deterministically",
+                      file=sys.stderr)
+            ev = make_evaluator(env, cfg, args.episodes, adversary_deterministic=adv_det)
+            adv_params = adv.actor_params if adv else pro.actor_params
+            res = evaluate_policies(ev, pro.actor_params, adv_params, pro.obs_mean_std, alphas, run_sources,
+                                    args.seed)
+            res.update(run=path, task=cfg.task, algo=cfg.algo, train_alpha=cfg.alpha, adversary_deterministic=adv_det,
+                       adversary_from=adv.source if adv else None, env_steps=pro.env_steps)
             results.append(res)
-            print(f"## {run_dir} ({cfg.algo}, trained alpha {cfg.alpha}, {int(ts.env_steps):,} env steps)")
+            trained = f"trained alpha {cfg.alpha}" if cfg.algo == "adv-sac" else "no disturbance in training"
+            print(f"## {path} ({cfg.algo}, {trained}, {pro.env_steps:,} env steps)")
             print(format_table(res, "success_once"))
             print(format_table(res, "return"))
         if args.out:

@@ -1,7 +1,9 @@
 """Evaluation of trained policies under disturbances, vmapped over amplitudes (one compile per source).
 
 Every condition uses the same fixed key, so two policies see the same episodes and the same noise. The
-protagonist acts deterministically (tanh of its mean); so does a learned adversary.
+protagonist acts deterministically (tanh of its mean). A learned adversary samples from its stochastic
+policy, which is what it is: with a deterministic reset and a deterministic adversary every episode would
+be the same episode.
 """
 
 from __future__ import annotations
@@ -17,12 +19,13 @@ from advjax.training import episode_summary, make_trainer
 TABLE_ALPHAS = (0.0, 0.5, 0.8, 1.0)  # the paper's Table I amplitudes
 
 
-def make_evaluator(env, cfg, episodes: int):
+def make_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = False):
     """(pro_params, adv_params, obs_stats, alphas [A], key, source) -> dict of [A, episodes] arrays."""
     trainer = make_trainer(env, dataclasses.replace(cfg, num_envs=episodes))
 
     def one(pro_params, adv_params, obs_stats, alpha, key, source):
-        r = trainer.rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True)
+        r = trainer.rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True,
+                            adversary_deterministic=adversary_deterministic)
         out = episode_summary(r)
         if "valve_angle" in r.metrics:
             out["valve_angle"] = r.metrics["valve_angle"].T  # [episodes, T]

@@ -26,14 +26,16 @@ def _actor_layers(actor_params) -> tuple[list, tuple]:
     hidden = [(np.asarray(mlp[f"Dense_{i}"]["kernel"]), np.asarray(mlp[f"Dense_{i}"]["bias"]))
               for i in range(len(mlp))]
     head = (np.asarray(p["Dense_0"]["kernel"]), np.asarray(p["Dense_0"]["bias"]))  # the mean head
-    return hidden, head
+    log_std = (np.asarray(p["Dense_1"]["kernel"]), np.asarray(p["Dense_1"]["bias"]))  # pre-squash log-std head
+    return hidden, head, log_std
 
 
 def export_policy(path: str, actor_params, obs_mean, obs_std, meta: dict) -> None:
     """Writes the deterministic policy of `actor_params` to `path` (.npz)."""
-    hidden, head = _actor_layers(actor_params)
+    hidden, head, log_std = _actor_layers(actor_params)
     arrays = {"obs_mean": np.asarray(obs_mean, np.float32), "obs_std": np.asarray(obs_std, np.float32),
-              "head_kernel": head[0], "head_bias": head[1]}
+              "head_kernel": head[0], "head_bias": head[1],
+              "logstd_kernel": log_std[0], "logstd_bias": log_std[1]}
     for i, (k, b) in enumerate(hidden):
         arrays[f"hidden{i}_kernel"], arrays[f"hidden{i}_bias"] = k, b
     header = {"format": FORMAT, "n_hidden": len(hidden), **meta}
@@ -49,6 +51,7 @@ class NumpyPolicy:
         self.obs_mean, self.obs_std = arrays["obs_mean"], arrays["obs_std"]
         self.hidden = [(arrays[f"hidden{i}_kernel"], arrays[f"hidden{i}_bias"]) for i in range(header["n_hidden"])]
         self.head = (arrays["head_kernel"], arrays["head_bias"])
+        self.log_std_head = (arrays["logstd_kernel"], arrays["logstd_bias"]) if "logstd_kernel" in arrays else None
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         x = (np.asarray(obs, np.float32) - self.obs_mean) / self.obs_std
@@ -68,3 +71,15 @@ def load_policy(path: str) -> NumpyPolicy:
     if header.get("format") != FORMAT:
         raise ValueError(f"{path}: unsupported policy format {header.get('format')!r}, expected {FORMAT}")
     return NumpyPolicy(header, arrays)
+
+
+def actor_params_from_export(policy: NumpyPolicy):
+    """Flax variables of `advjax.networks.Actor` rebuilt from an export, for deterministic use in JAX.
+
+    Exports written before the log-std head was saved get a zero head (std 1): use those deterministically.
+    """
+    hidden = {f"Dense_{i}": {"kernel": k, "bias": b} for i, (k, b) in enumerate(policy.hidden)}
+    k, b = policy.head
+    ls_k, ls_b = policy.log_std_head if policy.log_std_head is not None else (np.zeros_like(k), np.zeros_like(b))
+    return {"params": {"MLP_0": hidden, "Dense_0": {"kernel": k, "bias": b},
+                       "Dense_1": {"kernel": ls_k, "bias": ls_b}}}

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 from brax.training.acme import running_statistics, specs
 from flax import struct
 
-from advjax import disturbance, replay
+from advjax import disturbance, replay, sharding
 from advjax.nstep import nstep_transitions
 from advjax.sac import AgentState, SACConfig, Transition, make_sac
 
@@ -186,8 +186,22 @@ class Trainer(NamedTuple):
     adv: Any  # SAC functions of the adversary
 
 
-def make_trainer(env, cfg: TrainConfig) -> Trainer:
-    """Builds the pure functions of a run on `env` (an advjax env object)."""
+def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
+    """Builds the pure functions of a run on `env` (an advjax env object).
+
+    `mesh` (advjax.sharding.make_mesh) spreads the run over its devices: env states, stored rows, the replay
+    buffer's rows and every sampled batch are split along their leading axis, the rest is replicated. None
+    (or a one-device mesh) is the single-device program.
+    """
+    if sharding.is_sharded(mesh):
+        sharding.check_divisible("num_envs", cfg.num_envs, mesh)
+        sharding.check_divisible("buffer_capacity", cfg.buffer_capacity, mesh)
+        for who, used in (("protagonist", cfg.pro_rollouts > 0), ("adversary", cfg.learns_adversary)):
+            if used:
+                sharding.check_divisible(f"{who} batch_size", getattr(cfg, who).batch_size, mesh)
+    else:
+        mesh = None
+    batch_split = lambda tree: sharding.constrain_batch(tree, mesh)  # noqa: E731
     mode = cfg.disturbance_mode
     obs_size = env.observation_size
     pro_size, adv_size = protagonist_action_size(env, mode), adversary_action_size(env, mode)
@@ -209,7 +223,7 @@ def make_trainer(env, cfg: TrainConfig) -> Trainer:
             next_obs=jnp.zeros(obs_size, jnp.float32),
         )
         zero = jnp.zeros((), jnp.int32)
-        return TrainState(
+        ts = TrainState(
             pro=pro.init(k_pro),
             adv=adv.init(k_adv),
             buffer=replay.init_replay(example, cfg.buffer_capacity),
@@ -221,13 +235,18 @@ def make_trainer(env, cfg: TrainConfig) -> Trainer:
             pro_env_steps=zero,
             adv_env_steps=zero,
         )
+        return sharding.constrain_train_state(ts, mesh)
 
     def rollout(pro_params, adv_params, obs_stats, alpha, key, source: str, deterministic: bool = False,
-                random_protagonist: bool = False, env_params=None) -> Rollout:
-        """num_envs episodes from a synchronous reset; `source`, flags are static."""
+                random_protagonist: bool = False, env_params=None, adversary_deterministic=None) -> Rollout:
+        """num_envs episodes from a synchronous reset; `source` and the flags are static.
+
+        `adversary_deterministic` defaults to `deterministic`.
+        """
+        adv_det = deterministic if adversary_deterministic is None else adversary_deterministic
         k_reset, k_steps = jax.random.split(key)
         reset = env.reset if env_params is None else (lambda k: env.reset(k, env_params))
-        states = jax.vmap(reset)(jax.random.split(k_reset, B))
+        states = batch_split(jax.vmap(reset)(jax.random.split(k_reset, B)))
 
         def body(s, k):
             k_pro, k_adv = jax.random.split(k)
@@ -236,9 +255,9 @@ def make_trainer(env, cfg: TrainConfig) -> Trainer:
                 a_pro = jax.random.uniform(k_pro, (B, pro_size), minval=-1.0, maxval=1.0)
             else:
                 a_pro = pro.act(pro_params, obs, k_pro, deterministic)
-            learned = adv.act(adv_params, obs, k_adv, deterministic) if source == "adversary" else None
+            learned = adv.act(adv_params, obs, k_adv, adv_det) if source == "adversary" else None
             a_adv = disturbance.adversary_action(source, learned, (B, adv_size), k_adv)
-            s = jax.vmap(env.step)(s, disturbance.combine(mode, a_pro, a_adv, alpha))
+            s = batch_split(jax.vmap(env.step)(s, disturbance.combine(mode, a_pro, a_adv, alpha)))
             return s, (a_pro, a_adv, s.reward, s.obs, s.terminated, s.metrics)
 
         first_obs = states.obs
@@ -253,10 +272,10 @@ def make_trainer(env, cfg: TrainConfig) -> Trainer:
                               cfg.protagonist.gamma)
         rows = Stored(obs=n.obs, a_pro=n.action, a_adv=r.a_adv, reward=n.reward, discount=n.discount,
                       next_obs=n.next_obs)
-        rows = jax.tree.map(lambda x: x.reshape(T * B, *x.shape[2:]), rows)
+        rows = batch_split(jax.tree.map(lambda x: x.reshape(T * B, *x.shape[2:]), rows))
         stats = running_statistics.update(ts.obs_stats, r.obs) if cfg.normalize_obs else ts.obs_stats
-        return ts.replace(buffer=replay.insert(ts.buffer, rows), obs_stats=stats,
-                          env_steps=ts.env_steps + T * B)
+        ts = ts.replace(buffer=replay.insert(ts.buffer, rows), obs_stats=stats, env_steps=ts.env_steps + T * B)
+        return sharding.constrain_train_state(ts, mesh)  # buffer rows stay split, the rest replicated
 
     def batch_for(row: Stored, learner: str, obs_stats) -> Transition:
         if learner == "pro":
@@ -274,7 +293,9 @@ def make_trainer(env, cfg: TrainConfig) -> Trainer:
 
         def body(a, k):
             k_sample, k_update = jax.random.split(k)
-            row = replay.sample(ts.buffer, k_sample, batch_size)
+            # Split over the devices, the batch's losses are still means over the global batch, so XLA's
+            # partitioned gradients are per-device partial sums all-reduced: gradients averaged over devices.
+            row = batch_split(replay.sample(ts.buffer, k_sample, batch_size))
             return sac.update(a, batch_for(row, learner, ts.obs_stats), k_update)
 
         agent, metrics = jax.lax.scan(body, agent, jax.random.split(key, cfg.updates_per_rollout))

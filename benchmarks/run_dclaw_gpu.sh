@@ -2,27 +2,28 @@
 # The DClawTurnFixed GPU sessions behind benchmarks/RESULTS.md. Every result lands in $OUT.
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh env     # raw env throughput of both profiles, fast-vs-faithful drift
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh train   # Adv-SAC (alpha 0.6) and SAC, gpu preset; Table I evaluation
+# Environment: ALGOS (default "adv-sac sac"), TRAIN_LIMIT seconds per run (default 140), EVAL=0 skips evaluation.
 set -u -o pipefail
 OUT=${OUT:-results_gpu}
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 TRAIN_LIMIT=${TRAIN_LIMIT:-140}
 log() { grep -v "import warp" | tee -a "$OUT/session_$1.log"; }
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$OUT/gpu.txt"
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>&1 | log "$1"
 python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())" 2>&1 | log "$1"
 if [ "$1" = env ]; then
-  timeout 120 python3 benchmarks/env_throughput.py --profiles fast --batch-sizes 1 1024 8192 32768 \
-    --steps 20 --out "$OUT/throughput_fast.json" 2>&1 | log env
-  timeout 70 python3 benchmarks/env_throughput.py --profiles faithful --batch-sizes 1 1024 8192 \
+  timeout 100 python3 benchmarks/env_throughput.py --profiles fast --batch-sizes 1 1024 8192 32768 \
+    --steps 10 --out "$OUT/throughput_fast.json" 2>&1 | log env
+  timeout 60 python3 benchmarks/env_throughput.py --profiles faithful --batch-sizes 1 1024 4096 \
     --steps 2 --out "$OUT/throughput_faithful.json" 2>&1 | log env
-  timeout 90 python3 benchmarks/physics_drift.py --batch 256 --out "$OUT/drift.json" 2>&1 | log env
+  timeout 70 python3 benchmarks/physics_drift.py --batch 128 --out "$OUT/drift.json" 2>&1 | log env
 fi
 if [ "$1" = train ]; then
-  for algo in adv-sac sac; do
+  for algo in ${ALGOS:-adv-sac sac}; do
     timeout $((TRAIN_LIMIT + 100)) python3 train.py --task DClawTurnFixed --algo $algo --alpha 0.6 --preset gpu \
       --out "runs/$algo" --time-limit "$TRAIN_LIMIT" 2>&1 | log train
   done
-  timeout 90 python3 evaluate.py runs/adv-sac runs/sac --adversary-from runs/adv-sac --episodes 100 \
+  [ "${EVAL:-1}" = 1 ] && timeout 90 python3 evaluate.py runs/adv-sac runs/sac --adversary-from runs/adv-sac --episodes 100 \
     --alphas 0,0.5,0.8,1.0 --out "$OUT/table1.json" 2>&1 | log train
   tar czf "$OUT/runs.tgz" runs/*/config.json runs/*/metrics.jsonl runs/*/policy_*.npz 2>/dev/null
 fi

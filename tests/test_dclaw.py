@@ -226,7 +226,7 @@ def test_brax_adapter_runs_under_brax_training_wrappers(fast):
     from envs.brax_env import BraxAdapter
 
     env = brax_training.wrap(BraxAdapter(fast.env), episode_length=2, action_repeat=1)
-    state = jax.jit(env.reset)(jax.random.split(jax.random.key(0), 2))
+    state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2))  # brax uses raw uint32 keys
     step = jax.jit(env.step)
     actions = jnp.zeros((2, 9))
     state = step(state, actions)
