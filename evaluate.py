@@ -100,6 +100,24 @@ def evaluation_config(pro: Policy, adv: Policy | None):
                        adversary=SACConfig(hidden=adv.hidden if adv else pro.hidden))
 
 
+def write_figures(out_dir: str, sweeps: list, valves: list) -> None:
+    """sweep.json + fig4_alpha_sweep.png, valve_angle.json + fig5_valve_angle.png (when computed)."""
+    from advjax import plots
+
+    for name, data, figure in (("sweep", sweeps, plots.alpha_sweep_figure),
+                               ("valve_angle", valves, plots.valve_angle_figure)):
+        if not data:
+            continue
+        with open(os.path.join(out_dir, f"{name}.json"), "w") as f:
+            json.dump(data, f, indent=1)
+        png = os.path.join(out_dir, "fig4_alpha_sweep.png" if name == "sweep" else "fig5_valve_angle.png")
+        try:
+            figure(data, png)
+            print(f"wrote {png}")
+        except ImportError:
+            print(f"note: matplotlib is not installed; {name}.json written without its figure", file=sys.stderr)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -113,7 +131,15 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0, help="evaluation key (the same for every policy)")
     p.add_argument("--deterministic-adversary", action="store_true",
                    help="the adversary acts with tanh(mean) instead of sampling its policy")
-    p.add_argument("--out", default=None, help="write all results as JSON here (and a .md table beside it)")
+    p.add_argument("--sweep", action="store_true",
+                   help="also sweep alpha from 0 to --sweep-max (one vmapped call per source) and plot Fig. 4")
+    p.add_argument("--sweep-max", type=float, default=1.4, help="largest alpha of the sweep (default 1.4)")
+    p.add_argument("--sweep-step", type=float, default=0.1, help="alpha step of the sweep (default 0.1)")
+    p.add_argument("--valve-alpha", type=float, default=None, metavar="ALPHA",
+                   help="also record the valve angle against time at this alpha and plot Fig. 5")
+    p.add_argument("--out", default=None,
+                   help="write the Table I results as JSON here (a .md table, sweep.json, valve_angle.json "
+                        "and PNG figures beside it)")
     args = p.parse_args(argv)
     try:
         from advjax import disturbance
@@ -128,13 +154,21 @@ def main(argv=None):
                 raise UsageError(f"unknown condition {s!r}; choose from {', '.join(disturbance.SOURCES)}")
         if args.episodes < 1:
             raise UsageError("--episodes must be >= 1")
+        sweep_alphas = []
+        if args.sweep:
+            if not (args.sweep_step > 0 and 0 <= args.sweep_max < 100):
+                raise UsageError("--sweep-step must be > 0 and --sweep-max in [0, 100)")
+            n = int(round(args.sweep_max / args.sweep_step)) + 1
+            sweep_alphas = [round(i * args.sweep_step, 6) for i in range(n)]
+        if args.valve_alpha is not None and not (args.valve_alpha >= 0):
+            raise UsageError(f"--valve-alpha must be >= 0, got {args.valve_alpha}")
         import envs
 
         shared_adv = None
         if args.adversary_from:
             shared_adv = load(args.adversary_from, "adversary")
             shared_adv = shared_adv.adversary or shared_adv
-        results = []
+        results, sweeps, valves = [], [], []
         for path in args.runs:
             pro = load(path)
             adv = shared_adv or pro.adversary
@@ -158,6 +192,15 @@ def main(argv=None):
             res.update(run=path, task=cfg.task, algo=cfg.algo, train_alpha=cfg.alpha, adversary_deterministic=adv_det,
                        adversary_from=adv.source if adv else None, env_steps=pro.env_steps)
             results.append(res)
+            extra = dict(run=path, algo=cfg.algo, adversary_from=res["adversary_from"])
+            if sweep_alphas:
+                sweep_sources = [x for x in run_sources if x != "zero"]
+                sweeps.append({**extra, **evaluate_policies(ev, pro.actor_params, adv_params, pro.obs_mean_std,
+                                                            sweep_alphas, sweep_sources, args.seed)})
+            if args.valve_alpha is not None:
+                valves.append({**extra, **evaluate_policies(ev, pro.actor_params, adv_params, pro.obs_mean_std,
+                                                            [args.valve_alpha], run_sources, args.seed,
+                                                            traces=True)})
             trained = f"trained alpha {cfg.alpha}" if cfg.algo == "adv-sac" else "no disturbance in training"
             print(f"## {path} ({cfg.algo}, {trained}, {pro.env_steps:,} env steps)")
             print(format_table(res, "success_once"))
@@ -169,6 +212,8 @@ def main(argv=None):
             with open(os.path.splitext(args.out)[0] + ".md", "w") as f:
                 for res in results:
                     f.write(f"## {res['run']} ({res['algo']})\n\n{format_table(res)}\n\n")
+            out_dir = os.path.dirname(os.path.abspath(args.out))
+            write_figures(out_dir, sweeps, valves)
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

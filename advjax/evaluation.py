@@ -37,15 +37,22 @@ def make_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = Fals
     return jax.jit(evaluate, static_argnames="source")
 
 
-def evaluate_policies(evaluator, pro_params, adv_params, obs_stats, alphas, sources, seed=0) -> dict:
-    """Mean success/return per source and alpha, as plain Python lists."""
+def evaluate_policies(evaluator, pro_params, adv_params, obs_stats, alphas, sources, seed=0,
+                      traces: bool = False) -> dict:
+    """Per source and alpha: the mean of each per-episode result and the return's standard deviation, as
+    plain Python lists. With `traces`, also the valve angle's per-step mean, std, min and max over episodes."""
     key = jax.random.key(seed)
+    out = {"alphas": [float(a) for a in alphas]}  # as given, not as float32 rounds them
     alphas = jnp.asarray(alphas, jnp.float32)
-    out = {"alphas": [float(a) for a in alphas]}
     for source in sources:
         res = jax.device_get(evaluator(pro_params, adv_params, obs_stats, alphas, key, source))
         out[source] = {k: np.asarray(v).mean(axis=1).tolist() for k, v in res.items() if k != "valve_angle"}
+        out[source]["return_std"] = np.asarray(res["return"]).std(axis=1).tolist()
         out[source]["episodes"] = int(np.asarray(res["return"]).shape[1])
+        if traces and "valve_angle" in res:
+            angle = np.asarray(res["valve_angle"])  # [A, episodes, T]
+            out[source]["valve_angle"] = {stat: getattr(np, stat)(angle, axis=1).tolist()
+                                          for stat in ("mean", "std", "min", "max")}
     return out
 
 

@@ -1,0 +1,78 @@
+"""Figures of the paper's evaluations from the JSON that evaluate.py writes (matplotlib, headless)."""
+
+from __future__ import annotations
+
+import math
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _label(res: dict) -> str:
+    return "Adv-SAC protagonist" if res["algo"] == "adv-sac" else "SAC"
+
+
+def _curve(ax, res, source, metric, **style):
+    d = res[source]
+    x, y = res["alphas"], d[metric]
+    ax.plot(x, y, marker="o", ms=3, label=style.pop("label"), **style)
+    if metric == "return" and "return_std" in d:
+        lo = [m - s for m, s in zip(y, d["return_std"])]
+        hi = [m + s for m, s in zip(y, d["return_std"])]
+        ax.fill_between(x, lo, hi, alpha=0.15, color=ax.lines[-1].get_color())
+
+
+def alpha_sweep_figure(results: list[dict], path: str, metric: str = "return") -> None:
+    """Fig. 4 a-c: each policy against alpha under the adversary, under random noise, and both per policy."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4), sharey=True)
+    titles = ["(a) under the trained adversary", "(b) under uniform random noise", "(c) adversary vs noise"]
+    for res in results:
+        name = _label(res)
+        if "adversary" in res:
+            _curve(axes[0], res, "adversary", metric, label=name)
+            _curve(axes[2], res, "adversary", metric, label=f"{name}, adversary")
+        if "random" in res:
+            _curve(axes[1], res, "random", metric, label=name)
+            _curve(axes[2], res, "random", metric, label=f"{name}, random", linestyle="--")
+    for ax, title in zip(axes, titles):
+        ax.set_title(title)
+        ax.set_xlabel("disturbance amplitude alpha")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("episode return (mean, band = 1 std over episodes)" if metric == "return" else metric)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def valve_angle_figure(results: list[dict], path: str) -> None:
+    """Fig. 5's curves: valve angle against time step per policy and disturbance, with the target line."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for res in results:
+        for source, style in (("random", "-"), ("adversary", "--"), ("zero", ":")):
+            if source not in res or "valve_angle" not in res[source]:
+                continue
+            va = res[source]["valve_angle"]
+            mean = [math.degrees(v) - 180 for v in va["mean"][0]]
+            lo = [math.degrees(v) - 180 for v in va["min"][0]]
+            hi = [math.degrees(v) - 180 for v in va["max"][0]]
+            steps = range(1, len(mean) + 1)
+            ax.plot(steps, mean, style, label=f"{_label(res)}, {source}")
+            ax.fill_between(steps, lo, hi, alpha=0.1, color=ax.lines[-1].get_color())
+    ax.axhline(0, color="red", linestyle=":", label="target (0 deg)")
+    ax.set_xlabel("time step")
+    ax.set_ylabel("object angle (deg; start -180)")
+    ax.set_title(f"valve angle at alpha = {results[0]['alphas'][0]:g} (mean, band = min..max)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
