@@ -13,9 +13,10 @@ _TASKS = {}
 
 
 def _register_defaults():
-    from envs import dclaw, toy
+    from envs import dclaw, double_arm, toy
 
     _TASKS["DClawTurnFixed"] = (dclaw.DClawTurnFixed, dclaw.DClawTurnConfig)
+    _TASKS["DoubleArmPick"] = (double_arm.DoubleArmPick, double_arm.DoubleArmConfig)
     _TASKS["PointReach"] = (toy.PointReach, toy.PointReachConfig)  # a tiny task for tests
 
 
