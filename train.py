@@ -65,6 +65,14 @@ def parse_args(argv):
     p.add_argument("--eval-episodes", type=int, default=0,
                    help="after training, evaluate with this many episodes per condition (0: skip)")
     p.add_argument("--quiet", action="store_true", help="print only the final summary")
+    p.add_argument("--devices", type=int, default=None,
+                   help="spread envs, replay and batches over the first N devices (default: all of them)")
+    p.add_argument("--distributed", action="store_true",
+                   help="several hosts: call jax.distributed.initialize() first (see advjax/sharding.py)")
+    p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="with --distributed: process 0's address (auto-detected on SLURM/Open MPI)")
+    p.add_argument("--num-processes", type=int, default=None, help="with --distributed: number of processes")
+    p.add_argument("--process-id", type=int, default=None, help="with --distributed: this process, 0..N-1")
     return p.parse_args(argv)
 
 
@@ -157,27 +165,58 @@ def first_non_finite(ts, metrics):
     return None
 
 
+def make_device_mesh(devices=None):
+    """A data mesh over the first `devices` devices (default all), or None for a single device."""
+    import jax
+
+    from advjax.sharding import make_mesh
+
+    available = jax.devices()
+    n = len(available) if devices is None else devices
+    if not 1 <= n <= len(available):
+        raise UsageError(f"--devices must be between 1 and {len(available)} (the devices JAX sees), got {n}")
+    return make_mesh(available[:n]) if n > 1 else None
+
+
 def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max_chunks=None,
-          quiet: bool = False, log=print, time_limit=None):
-    """Runs (or resumes) training into `run_dir`; returns (final TrainState, list of per-iteration metrics)."""
+          quiet: bool = False, log=print, time_limit=None, devices=None):
+    """Runs (or resumes) training into `run_dir`; returns (final TrainState, list of per-iteration metrics).
+
+    `devices`: spread the run over the first that many devices (default all; one device: no sharding).
+    """
     import jax
     import numpy as np
     from tensorboardX import SummaryWriter
 
     import envs
     from advjax import checkpoint
+    from advjax.sharding import shard_train_state
     from advjax.training import budget, make_trainer
 
     env_kwargs = {"physics": cfg.physics} if cfg.task != "PointReach" else {}
     env = envs.make(cfg.task, **env_kwargs)
-    trainer = make_trainer(env, cfg)
-    ckpts = checkpoint.Checkpoints(run_dir, include_buffer=save_buffer)
-    ts = jax.jit(trainer.init)(jax.random.key(cfg.seed))
+    mesh = make_device_mesh(devices)  # None on one device: the single-device program
+    if mesh is None:
+        trainer = make_trainer(env, cfg)
+    else:
+        try:
+            trainer = make_trainer(env, cfg, mesh=mesh)
+        except ValueError as e:
+            raise UsageError(f"{e}; change it or pick another --devices") from None
+        log(f"data-parallel over {mesh.devices.size} devices ({jax.process_count()} process(es))")
+    ckpts = checkpoint.Checkpoints(run_dir, include_buffer=save_buffer)  # saved jointly by every process
+    primary = jax.process_index() == 0  # several hosts: only process 0 writes config, metrics and policies
+    if jax.process_count() > 1:  # every process has checked the run directory before process 0 writes
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices("advjax train: run directory checked")
+    ts = jax.jit(trainer.init)(jax.random.key(cfg.seed))  # with a mesh, already laid out over it
     if resume:
-        ts = ckpts.restore(ts)
+        ts = shard_train_state(ckpts.restore(ts), mesh)
         log(f"resumed {run_dir} at iteration {int(ts.iteration)} ({int(ts.env_steps)} env steps)")
     else:
-        checkpoint.write_config(run_dir, cfg, {"save_buffer": save_buffer})
+        if primary:
+            checkpoint.write_config(run_dir, cfg, {"save_buffer": save_buffer})
         b = budget(cfg, env.episode_length)
         log(f"{cfg.task} {cfg.algo} alpha={cfg.alpha}: {cfg.iterations} iterations, {b['pro_env_steps']:,} "
             f"protagonist and {b['adv_env_steps']:,} adversary env steps, {b['pro_updates']:,}+"
@@ -189,12 +228,12 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
     chunk = jax.jit(trainer.train_chunk, donate_argnums=0).lower(ts).compile()
     log(f"compiled the training chunk in {time.perf_counter() - t0:.1f} s")
     started = time.perf_counter()
-    writer = SummaryWriter(run_dir)
+    writer = SummaryWriter(run_dir) if primary else None
     history = []
     done_chunks = int(ts.iteration) // cfg.iterations_per_chunk
     total_chunks = cfg.iterations // cfg.iterations_per_chunk
     ran = 0
-    with open(os.path.join(run_dir, "metrics.jsonl"), "a") as jsonl:
+    with open(os.path.join(run_dir, "metrics.jsonl") if primary else os.devnull, "a") as jsonl:
         for c in range(done_chunks, total_chunks):
             if max_chunks is not None and ran >= max_chunks:
                 break
@@ -220,20 +259,27 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
                 row.update(chunk_seconds=secs, steps_per_s=rate)
                 history.append(row)
                 jsonl.write(json.dumps(row) + "\n")
-                for k, v in row.items():
+                for k, v in row.items() if primary else ():
                     writer.add_scalar(k, v, int(row["env_steps"]))
                 if not quiet:
                     log(format_line(row, rate))
             jsonl.flush()
             ckpts.save(int(ts.iteration), ts)
-            checkpoint.export_policies(run_dir, ts, cfg, env)
+            if primary:
+                checkpoint.export_policies(run_dir, ts, cfg, env)
             ran += 1
-    writer.close()
+    if primary:
+        writer.close()
     return ts, history, env, trainer
 
 
 def main(argv=None):
     args = parse_args(argv)
+    if args.distributed or args.coordinator or args.num_processes is not None or args.process_id is not None:
+        import jax
+
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU collectives; GPUs use NCCL
+        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     try:
         if args.resume:
             cfg, options = resumed_config(args)
@@ -247,7 +293,7 @@ def main(argv=None):
         t0 = time.perf_counter()
         ts, history, env, trainer = train(cfg, run_dir, resume=bool(args.resume), save_buffer=save_buffer,
                                           max_chunks=args.max_chunks, quiet=args.quiet,
-                                          time_limit=args.time_limit)
+                                          time_limit=args.time_limit, devices=args.devices)
         print(f"trained to iteration {int(ts.iteration)} ({int(ts.env_steps):,} env steps) in "
               f"{time.perf_counter() - t0:.1f} s; checkpoints and policies in {run_dir}")
         if args.eval_episodes:
