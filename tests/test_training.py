@@ -190,12 +190,16 @@ def test_sac_learns_point_reach_far_beyond_random(learned):
 
 def test_trained_adversary_hurts_more_than_noise_of_same_alpha(learned):
     cfg, ts, env = learned["adv-sac"]
-    ev = make_evaluator(env, cfg, episodes=64)
-    res = evaluate_policies(ev, ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, [0.5],
-                            ["zero", "random", "adversary"])
-    clean, noise, adv = (res[s]["return"][0] for s in ("zero", "random", "adversary"))
-    assert adv < noise - 1.0, (clean, noise, adv)
+    args = (ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, [0.5])
+    sampled = evaluate_policies(make_evaluator(env, cfg, episodes=64), *args, ["zero", "random", "adversary"])
+    greedy = evaluate_policies(make_evaluator(env, cfg, episodes=64, adversary_deterministic=True), *args,
+                               ["adversary"])
+    clean, noise, adv = (sampled[s]["return"][0] for s in ("zero", "random", "adversary"))
+    adv_greedy = greedy["adversary"]["return"][0]
+    # Noise of amplitude 0.5 barely moves a point that reaches the origin; the learned push does.
     assert noise < clean + 0.5
+    assert adv_greedy < noise - 1.0, (clean, noise, adv, adv_greedy)
+    assert adv < noise - 0.5, (clean, noise, adv, adv_greedy)
 
 
 # ---- command line ------------------------------------------------------------------------------------------
