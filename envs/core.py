@@ -13,6 +13,7 @@ Both are jit- and vmap-able; batched stepping is `jax.vmap(env.step)`. Values a 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, Optional
 
 import jax
@@ -87,6 +88,21 @@ def physics_step(model: mjx.Model, data: mjx.Data, n_substeps: int) -> mjx.Data:
 def wrap_angle(x: jax.Array) -> jax.Array:
     """Wraps to [-pi, pi] through atan2, which keeps ROBEL's sign at exactly +-pi."""
     return jnp.arctan2(jnp.sin(x), jnp.cos(x))
+
+
+def validate_task_config(task: str, cfg, profiles: dict, nonnegative: tuple[str, ...]) -> None:
+    """The checks every MJX task config shares: a known physics profile and backend, a positive episode
+    length, and the named fields finite and >= 0. Raises a one-line ValueError naming the task."""
+    if cfg.physics not in profiles:
+        raise ValueError(f"{task}: unknown physics profile {cfg.physics!r}; choose one of {', '.join(profiles)}")
+    if cfg.impl not in ("jax", "warp"):
+        raise ValueError(f"{task}: impl must be 'jax' or 'warp', got {cfg.impl!r}")
+    if cfg.episode_length < 1:
+        raise ValueError(f"{task}: episode_length must be >= 1, got {cfg.episode_length}")
+    for name in nonnegative:
+        value = getattr(cfg, name)
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"{task}: {name} must be finite and >= 0, got {value}")
 
 
 def check_overrides(name: str, config_cls, overrides: dict) -> None:

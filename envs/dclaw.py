@@ -19,7 +19,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import PhysicsProfile, State, apply_profile, physics_step, wrap_angle
+from envs.core import PhysicsProfile, State, apply_profile, physics_step, validate_task_config, wrap_angle
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "dclaw_turn.xml")
 
@@ -60,18 +60,8 @@ class DClawTurnConfig:
     valve_mass_scale: float = 1.0  # multiplies the valve's mass and rotational inertia
 
     def __post_init__(self):
-        if self.physics not in PROFILES:
-            raise ValueError(
-                f"DClawTurnFixed: unknown physics profile {self.physics!r}; choose one of {', '.join(PROFILES)}"
-            )
-        if self.impl not in ("jax", "warp"):
-            raise ValueError(f"DClawTurnFixed: impl must be 'jax' or 'warp', got {self.impl!r}")
-        if self.episode_length < 1:
-            raise ValueError(f"DClawTurnFixed: episode_length must be >= 1, got {self.episode_length}")
-        for name in ("valve_damping", "friction", "actuator_kp", "valve_mass_scale", "success_threshold"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"DClawTurnFixed: {name} must be finite and >= 0, got {value}")
+        validate_task_config("DClawTurnFixed", self, PROFILES, (
+            "valve_damping", "friction", "actuator_kp", "valve_mass_scale", "success_threshold"))
 
 
 @struct.dataclass

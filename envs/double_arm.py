@@ -33,7 +33,6 @@ top), distance. Episodes are truncated at 50 steps, never terminated, and never 
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 
 import jax
@@ -43,7 +42,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import PhysicsProfile, State, apply_profile, physics_step
+from envs.core import PhysicsProfile, State, apply_profile, physics_step, validate_task_config
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "double_arm_pick.xml")
 
@@ -93,18 +92,8 @@ class DoubleArmConfig:
     friction: float = 1.0  # sliding friction of every explicit contact pair
 
     def __post_init__(self):
-        if self.physics not in PROFILES:
-            raise ValueError(
-                f"DoubleArmPick: unknown physics profile {self.physics!r}; choose one of {', '.join(PROFILES)}"
-            )
-        if self.impl not in ("jax", "warp"):
-            raise ValueError(f"DoubleArmPick: impl must be 'jax' or 'warp', got {self.impl!r}")
-        if self.episode_length < 1:
-            raise ValueError(f"DoubleArmPick: episode_length must be >= 1, got {self.episode_length}")
-        for name in ("distance_threshold", "obj_range", "target_range", "block_mass_scale", "friction"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"DoubleArmPick: {name} must be finite and >= 0, got {value}")
+        validate_task_config("DoubleArmPick", self, PROFILES, (
+            "distance_threshold", "obj_range", "target_range", "block_mass_scale", "friction"))
         if self.block_mass_scale == 0:
             raise ValueError("DoubleArmPick: block_mass_scale must be > 0")
         lo, hi = self.workspace_low, self.workspace_high
