@@ -17,7 +17,6 @@ import sys
 import time
 
 import jax
-import jax.numpy as jnp
 
 sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
 import envs  # noqa: E402

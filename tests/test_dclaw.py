@@ -1,6 +1,5 @@
 """DClawTurnFixed: the spec's numbers, MJX against MuJoCo C, action mapping, rewards, batching."""
 
-import dataclasses
 import math
 
 import jax
