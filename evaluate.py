@@ -100,17 +100,21 @@ def evaluation_config(pro: Policy, adv: Policy | None):
                        adversary=SACConfig(hidden=adv.hidden if adv else pro.hidden))
 
 
-def write_figures(out_dir: str, sweeps: list, valves: list) -> None:
-    """sweep.json + fig4_alpha_sweep.png, valve_angle.json + fig5_valve_angle.png (when computed)."""
+def write_figures(out_dir: str, sweeps: list, valves: list, mismatches: list) -> None:
+    """sweep.json + fig4_alpha_sweep.png, valve_angle.json + fig5_valve_angle.png, mismatch.json +
+    mismatch.png (each when computed)."""
     from advjax import plots
 
-    for name, data, figure in (("sweep", sweeps, plots.alpha_sweep_figure),
-                               ("valve_angle", valves, plots.valve_angle_figure)):
+    for name, data, figure, png in (
+        ("sweep", sweeps, plots.alpha_sweep_figure, "fig4_alpha_sweep.png"),
+        ("valve_angle", valves, plots.valve_angle_figure, "fig5_valve_angle.png"),
+        ("mismatch", mismatches, plots.mismatch_figure, "mismatch.png"),
+    ):
         if not data:
             continue
         with open(os.path.join(out_dir, f"{name}.json"), "w") as f:
             json.dump(data, f, indent=1)
-        png = os.path.join(out_dir, "fig4_alpha_sweep.png" if name == "sweep" else "fig5_valve_angle.png")
+        png = os.path.join(out_dir, png)
         try:
             figure(data, png)
             print(f"wrote {png}")
@@ -137,6 +141,11 @@ def main(argv=None):
     p.add_argument("--sweep-step", type=float, default=0.1, help="alpha step of the sweep (default 0.1)")
     p.add_argument("--valve-alpha", type=float, default=None, metavar="ALPHA",
                    help="also record the valve angle against time at this alpha and plot Fig. 5")
+    p.add_argument("--mismatch", action="store_true",
+                   help="also scale each task parameter (damping, friction, gain, mass...) by 0.5..2 and the first "
+                        "two jointly, one vmapped call per grid (model-mismatch table and heat map)")
+    p.add_argument("--mismatch-source", default="zero", help="disturbance during the mismatch grid (default zero)")
+    p.add_argument("--mismatch-alpha", type=float, default=0.0, help="its amplitude (default 0)")
     p.add_argument("--out", default=None,
                    help="write the Table I results as JSON here (a .md table, sweep.json, valve_angle.json "
                         "and PNG figures beside it)")
@@ -160,6 +169,10 @@ def main(argv=None):
                 raise UsageError("--sweep-step must be > 0 and --sweep-max in [0, 100)")
             n = int(round(args.sweep_max / args.sweep_step)) + 1
             sweep_alphas = [round(i * args.sweep_step, 6) for i in range(n)]
+        if args.mismatch and args.mismatch_source not in disturbance.SOURCES:
+            raise UsageError(f"unknown condition {args.mismatch_source!r} for --mismatch-source")
+        if not (args.mismatch_alpha >= 0):
+            raise UsageError(f"--mismatch-alpha must be >= 0, got {args.mismatch_alpha}")
         if args.valve_alpha is not None and not (args.valve_alpha >= 0):
             raise UsageError(f"--valve-alpha must be >= 0, got {args.valve_alpha}")
         import envs
@@ -168,7 +181,7 @@ def main(argv=None):
         if args.adversary_from:
             shared_adv = load(args.adversary_from, "adversary")
             shared_adv = shared_adv.adversary or shared_adv
-        results, sweeps, valves = [], [], []
+        results, sweeps, valves, mismatches = [], [], [], []
         for path in args.runs:
             pro = load(path)
             adv = shared_adv or pro.adversary
@@ -197,6 +210,16 @@ def main(argv=None):
                 sweep_sources = [x for x in run_sources if x != "zero"]
                 sweeps.append({**extra, **evaluate_policies(ev, pro.actor_params, adv_params, pro.obs_mean_std,
                                                             sweep_alphas, sweep_sources, args.seed)})
+            if args.mismatch:
+                from advjax.evaluation import make_mismatch_evaluator, mismatch_grid
+
+                source = args.mismatch_source
+                if source == "adversary" and adv is None:
+                    raise UsageError(f"--mismatch-source adversary needs an adversary for {path}")
+                mev = make_mismatch_evaluator(env, cfg, args.episodes, adversary_deterministic=adv_det)
+                mismatches.append({**extra, **mismatch_grid(mev, env, pro.actor_params, adv_params,
+                                                            pro.obs_mean_std, args.mismatch_alpha, source,
+                                                            seed=args.seed)})
             if args.valve_alpha is not None:
                 valves.append({**extra, **evaluate_policies(ev, pro.actor_params, adv_params, pro.obs_mean_std,
                                                             [args.valve_alpha], run_sources, args.seed,
@@ -213,7 +236,7 @@ def main(argv=None):
                 for res in results:
                     f.write(f"## {res['run']} ({res['algo']})\n\n{format_table(res)}\n\n")
             out_dir = os.path.dirname(os.path.abspath(args.out))
-            write_figures(out_dir, sweeps, valves)
+            write_figures(out_dir, sweeps, valves, mismatches)
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -76,3 +76,55 @@ def format_table(results: dict, metric: str = "success_once") -> str:
             fmt = (lambda v: f"{100 * v:.0f}%") if metric.startswith("success") else (lambda v: f"{v:.1f}")
             lines.append(f"| {source} | " + " | ".join(fmt(v) for v in vals) + " |")
     return "\n".join(lines)
+
+
+MISMATCH_SCALES = (0.5, 0.75, 1.0, 1.5, 2.0)  # the RARL / Tessler et al. range for mass, applied to every field
+
+
+def make_mismatch_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = False):
+    """(pro_params, adv_params, obs_stats, env_params [G], alpha, key, source) -> dict of [G, episodes].
+
+    `env_params` is a batch of the task's traced parameters (e.g. DClawParams with leading axis G): the whole
+    grid is one vmapped, compiled call, since the parameters are traced model fields.
+    """
+    trainer = make_trainer(env, dataclasses.replace(cfg, num_envs=episodes))
+
+    def one(pro_params, adv_params, obs_stats, env_params, alpha, key, source):
+        r = trainer.rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True,
+                            adversary_deterministic=adversary_deterministic, env_params=env_params)
+        return episode_summary(r)
+
+    def evaluate(pro_params, adv_params, obs_stats, env_params, alpha, key, source):
+        return jax.vmap(lambda p: one(pro_params, adv_params, obs_stats, p, alpha, key, source))(env_params)
+
+    return jax.jit(evaluate, static_argnames="source")
+
+
+def scaled_params(env, field_scales: dict):
+    """A batch of env params: the defaults with each named field multiplied by its [G] scale array."""
+    base = env.default_params()
+    return base.replace(**{f: getattr(base, f) * jnp.asarray(s, jnp.float32) for f, s in field_scales.items()})
+
+
+def mismatch_grid(evaluator, env, pro_params, adv_params, obs_stats, alpha, source, scales=MISMATCH_SCALES,
+                  seed=0) -> dict:
+    """Success and return with each parameter of the task scaled alone, and the first two jointly."""
+    key = jax.random.key(seed)
+    fields = [f.name for f in dataclasses.fields(env.default_params())]
+    out = {"scales": list(scales), "alpha": alpha, "source": source, "fields": fields, "single": {}}
+    n = len(scales)
+    for field in fields:
+        grid = {f: jnp.asarray(scales if f == field else [1.0] * n) for f in fields}
+        res = jax.device_get(evaluator(pro_params, adv_params, obs_stats, scaled_params(env, grid),
+                                       jnp.float32(alpha), key, source))
+        out["single"][field] = {k: np.asarray(v).mean(axis=1).tolist() for k, v in res.items()}
+    if len(fields) >= 2:
+        a, b = fields[:2]
+        sa, sb = np.meshgrid(scales, scales, indexing="ij")
+        grid = {f: jnp.ones(n * n) for f in fields}
+        grid[a], grid[b] = jnp.asarray(sa.ravel()), jnp.asarray(sb.ravel())
+        res = jax.device_get(evaluator(pro_params, adv_params, obs_stats, scaled_params(env, grid),
+                                       jnp.float32(alpha), key, source))
+        out["joint"] = {"fields": [a, b], **{k: np.asarray(v).mean(axis=1).reshape(n, n).tolist()
+                                               for k, v in res.items()}}
+    return out

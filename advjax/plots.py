@@ -76,3 +76,38 @@ def valve_angle_figure(results: list[dict], path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def mismatch_figure(results: list[dict], path: str, metric: str = "success_once") -> None:
+    """Per policy: the metric against each parameter's scale (all others at 1), and a heat map of the first
+    two parameters scaled jointly when the task has two or more."""
+    plt = _pyplot()
+    cols = 2 if any("joint" in r for r in results) else 1
+    fig, axes = plt.subplots(len(results), cols, figsize=(5.5 * cols, 4.2 * len(results)), squeeze=False)
+    for row, res in zip(axes, results):
+        ax = row[0]
+        for field, vals in res["single"].items():
+            ax.plot(res["scales"], vals[metric], marker="o", label=field)
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("parameter scale (others at 1)")
+        ax.set_ylabel(metric)
+        ax.set_title(f"{_label(res)}: {res['source']} at alpha {res['alpha']:g}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        if "joint" not in res:
+            continue
+        ax, joint = row[1], res["joint"]
+        im = ax.imshow(joint[metric], origin="lower", vmin=0, vmax=1, cmap="viridis")
+        ticks = [f"{s:g}" for s in res["scales"]]
+        ax.set_xticks(range(len(ticks)), ticks)
+        ax.set_yticks(range(len(ticks)), ticks)
+        ax.set_xlabel(f"{joint['fields'][1]} scale")
+        ax.set_ylabel(f"{joint['fields'][0]} scale")
+        ax.set_title(f"{metric} (%), joint scaling")
+        for i, vals in enumerate(joint[metric]):
+            for j, v in enumerate(vals):
+                ax.text(j, i, f"{100 * v:.0f}", ha="center", va="center", color="w", fontsize=8)
+        fig.colorbar(im, ax=ax, fraction=0.046)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -57,6 +57,18 @@ def test_table_sweep_and_figures_hold_the_conditions(tiny_run, tmp_path, capsys)
     assert json.load(open(out2))[0]["random"] == table[0]["random"]
 
 
+def test_mismatch_grid_is_one_call_and_scale_one_is_the_default_model(tiny_run, tmp_path):
+    out = str(tmp_path / "mm" / "table1.json")
+    assert evaluate.main([tiny_run, "--episodes", "8", "--alphas", "0", "--sources", "zero", "--mismatch",
+                          "--out", out]) == 0
+    mm = json.load(open(tmp_path / "mm" / "mismatch.json"))[0]
+    table = json.load(open(out))[0]
+    assert mm["fields"] == ["speed"] and mm["scales"] == [0.5, 0.75, 1.0, 1.5, 2.0]
+    returns = mm["single"]["speed"]["return"]
+    assert returns[2] == pytest.approx(table["zero"]["return"][0], rel=1e-5)
+    assert len(set(round(r, 4) for r in returns)) > 1, "scaling the point's speed changes the episodes"
+
+
 def test_bad_input_one_line_errors(tiny_run, tmp_path, capsys):
     assert "does not exist" in _error(capsys, [str(tmp_path / "nope")])
     assert "unknown condition" in _error(capsys, [tiny_run, "--sources", "zero,wind"])
