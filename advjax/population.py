@@ -1,0 +1,42 @@
+"""Population training: many (alpha, seed) members of one config trained in one vmapped, compiled run.
+
+Every member has its own protagonist, adversary, replay buffer and PRNG key; only the config (shapes, code
+paths) is shared. alpha is a traced field of TrainState, so members with different amplitudes are the same
+program, and `jax.vmap` of the trainer's pure functions turns N runs into one:
+
+    pop = make_population(trainer)
+    ts = pop.init(keys, alphas)          # leading axis N on every leaf
+    ts = pop.warmup(ts)
+    ts, metrics = pop.train_chunk(ts)    # metrics [N, iterations_per_chunk]
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class Population(NamedTuple):
+    init: Any  # (keys [N], alphas [N]) -> TrainState with leading axis N
+    warmup: Any  # TrainState[N] -> TrainState[N]
+    train_chunk: Any  # TrainState[N] -> (TrainState[N], metrics [N, iterations_per_chunk])
+
+
+def member_keys(seeds) -> jax.Array:
+    """The same keys a single run with `--seed s` starts from, one per member."""
+    return jnp.stack([jax.random.key(int(s)) for s in seeds])
+
+
+def make_population(trainer) -> Population:
+    def init(keys, alphas):
+        ts = jax.vmap(trainer.init)(keys)
+        return ts.replace(alpha=jnp.asarray(alphas, jnp.float32))
+
+    return Population(init=init, warmup=jax.vmap(trainer.warmup), train_chunk=jax.vmap(trainer.train_chunk))
+
+
+def member(ts, i: int):
+    """Member i of a population state, as a single run's state."""
+    return jax.tree.map(lambda x: x[i], ts)
