@@ -3,10 +3,15 @@
     python train.py --task DClawTurnFixed --algo adv-sac --alpha 0.6
     python train.py --task DClawTurnFixed --algo sac --preset gpu --out runs/sac
     python train.py --resume runs/sac --iterations 96
+    python train.py --task DoubleArmPick --algo adv-sac --preset gpu   # the adversary is the second robot
 
 Presets: `tiny` (default; a few minutes on a laptop CPU), `paper` (the paper's settings: 100-episode
 phases, batch 256, one update per env step, about 1M env steps per agent), `gpu` (the same env-step budget
 spread over 512 parallel envs with large batches). Every field of the preset can be overridden by a flag.
+
+DoubleArmPick (goal-conditioned, HER) trains in external mode, the adversary driving the second robot
+(normal SAC locks that robot at zero action), with the simultaneous schedule of the paper's two-robot code
+(`--schedule alternating` for Algorithm 1), and has its own values for some preset fields (TASK_PRESETS).
 """
 
 from __future__ import annotations
@@ -33,6 +38,22 @@ PRESETS = {
 }
 
 
+# Per-task values that replace the preset's (the "sac" dict is merged into the preset's).
+TASK_PRESETS = {
+    "DoubleArmPick": {
+        "tiny": dict(num_envs=8, iterations=2, iterations_per_chunk=2, updates_per_rollout=16,
+                     buffer_capacity=8 * 50 * 8, sac=dict(hidden=(64, 64), critic_hidden=(64, 64))),
+        # The paper's code: batch 512, lr 1e-4, polyak 0.95, 3 x 512 nets, gamma 0.98, HER k = 4; here
+        # adapted to 1024 parallel envs with a large batch and a faster learning rate.
+        "gpu": dict(num_envs=1024, buffer_capacity=1_000_000, her_k=4,
+                    sac=dict(batch_size=4096, gamma=0.98, tau=0.05, actor_lr=1e-3, critic_lr=1e-3)),
+    },
+}
+
+# Per-task defaults of fields that the presets do not set.
+TASK_DEFAULTS = {"DoubleArmPick": dict(disturbance_mode="external", schedule="simultaneous")}
+
+
 class UsageError(Exception):
     """Bad input: reported as one line, exit status 2."""
 
@@ -56,6 +77,10 @@ def parse_args(argv):
     p.add_argument("--adversary-objective", default=None,
                    help="consistent (default: SAC on -r) or literal (the paper's minimise-Q form)")
     p.add_argument("--n-step", type=int, default=None, help="n-step returns (default 1)")
+    p.add_argument("--schedule", default=None,
+                   help="alternating (Algorithm 1) or simultaneous (both agents update after every rollout); "
+                        "default simultaneous for DoubleArmPick, alternating otherwise")
+    p.add_argument("--her-k", type=int, default=None, help="HER future goals per original (goal tasks; default 4)")
     p.add_argument("--no-save-buffer", action="store_true",
                    help="leave the replay buffer out of checkpoints (smaller; resume is then not exact)")
     p.add_argument("--max-chunks", type=int, default=None,
@@ -82,14 +107,19 @@ def build_config(args):
 
     if args.preset not in PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
+    task = args.task or "DClawTurnFixed"
     preset = dict(PRESETS[args.preset])
     sac = dict(preset.pop("sac"))
+    per_task = dict(TASK_PRESETS.get(task, {}).get(args.preset, {}))
+    sac.update(per_task.pop("sac", {}))
+    preset.update(TASK_DEFAULTS.get(task, {}), **per_task)
     if args.batch_size is not None:
         sac["batch_size"] = args.batch_size
     flags = dict(task=args.task, algo=args.algo, alpha=args.alpha, seed=args.seed, iterations=args.iterations,
                  num_envs=args.num_envs, updates_per_rollout=args.updates_per_rollout,
                  buffer_capacity=args.buffer_capacity, physics=args.physics,
-                 adversary_objective=args.adversary_objective, n_step=args.n_step)
+                 adversary_objective=args.adversary_objective, n_step=args.n_step, schedule=args.schedule,
+                 her_k=args.her_k)
     fields = {**preset, **{k: v for k, v in flags.items() if v is not None}}
     if args.iterations is not None and fields["iterations"] % fields["iterations_per_chunk"]:
         fields["iterations_per_chunk"] = math.gcd(fields["iterations"], fields["iterations_per_chunk"])
@@ -132,7 +162,7 @@ def resumed_config(args):
 
 
 _CONFIG_FLAGS = ("task", "algo", "alpha", "seed", "num_envs", "updates_per_rollout", "buffer_capacity",
-                 "physics", "adversary_objective", "n_step")
+                 "physics", "adversary_objective", "n_step", "schedule", "her_k")
 
 
 def format_line(m: dict, steps_per_s: float) -> str:
@@ -218,7 +248,8 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
         if primary:
             checkpoint.write_config(run_dir, cfg, {"save_buffer": save_buffer})
         b = budget(cfg, env.episode_length)
-        log(f"{cfg.task} {cfg.algo} alpha={cfg.alpha}: {cfg.iterations} iterations, {b['pro_env_steps']:,} "
+        how = f"alpha={cfg.alpha}" if cfg.disturbance_mode == "internal" else "external, alpha 1 in training"
+        log(f"{cfg.task} {cfg.algo} {how}, {cfg.schedule}: {cfg.iterations} iterations, {b['pro_env_steps']:,} "
             f"protagonist and {b['adv_env_steps']:,} adversary env steps, {b['pro_updates']:,}+"
             f"{b['adv_updates']:,} updates, into {run_dir}")
         t0 = time.perf_counter()

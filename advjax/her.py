@@ -29,6 +29,10 @@ class GoalStep:
     desired_goal: jax.Array  # [goal_size] the episode's goal
     a_pro: jax.Array  # [pro_action_size]
     a_adv: jax.Array  # [adv_action_size]
+    # The adversary's own observations (a second robot sees the scene from its side), without the goal; None
+    # when the adversary acts on the protagonist's observation.
+    adv_obs: jax.Array | None = None  # [adv_obs_size] at s_t
+    adv_next_obs: jax.Array | None = None  # [adv_obs_size] at s_{t+1}
 
 
 @struct.dataclass
@@ -87,7 +91,7 @@ def sample(buf: EpisodeBuffer, key: jax.Array, batch_size: int, relabel_prob: fl
     """A SAC batch with goals relabelled by the "future" strategy; obs and next_obs get the goal appended.
 
     Episodes only truncate, so every transition bootstraps (discount gamma). The adversary's reward is the
-    negated relabelled reward.
+    negated relabelled reward; it sees its own observations (`adv_obs`, `adv_next_obs`) where they are stored.
     """
     T = jax.tree.leaves(buf.data)[0].shape[1]
     d = draw(key, buf.size, T, batch_size, relabel_prob)
@@ -95,14 +99,17 @@ def sample(buf: EpisodeBuffer, key: jax.Array, batch_size: int, relabel_prob: fl
     future_goal = buf.data.achieved_next[d.episode, d.future]
     goal = jnp.where(d.relabel[:, None], future_goal, step.desired_goal)
     reward = compute_reward(step.achieved_next, goal)
+    obs, next_obs = step.obs, step.next_obs
     if learner == "adv":
         reward, action = -reward, step.a_adv
+        if step.adv_obs is not None:
+            obs, next_obs = step.adv_obs, step.adv_next_obs
     else:
         action = step.a_pro
     return Transition(
-        obs=jnp.concatenate([step.obs, goal], axis=-1),
+        obs=jnp.concatenate([obs, goal], axis=-1),
         action=action,
         reward=reward.astype(jnp.float32),
         discount=jnp.full((batch_size,), gamma, jnp.float32),
-        next_obs=jnp.concatenate([step.next_obs, goal], axis=-1),
+        next_obs=jnp.concatenate([next_obs, goal], axis=-1),
     )

@@ -16,6 +16,23 @@ Adversary objectives (`adversary_objective`):
     mixes signs (the critic counts the adversary's entropy as reward for the protagonist while the actor
     minimises it, and min over twin critics is the optimistic choice for a minimiser); kept for comparison.
 
+Schedules (`schedule`):
+  * "alternating" (default): Algorithm 1 as above.
+  * "simultaneous": every rollout is followed by `updates_per_rollout` updates of the protagonist and then as
+    many of the adversary (what the paper's code did for the two-robot task). An iteration is `pro_rollouts`
+    such rollouts; `adv_rollouts` is unused, and both agents' env-step counters count every rollout.
+
+External disturbance (`disturbance_mode="external"`): the adversary drives a second robot, the env action is
+concat(a_pro, alpha * a_adv), and the adversary acts on its own view `env.adversary_obs(state)` where the env
+has one. Training keeps alpha = 1 (the paper does not scale the other robot in training; alpha is a test-time
+factor of evaluation only), whatever `cfg.alpha` says.
+
+Goal-conditioned tasks (envs with a pure `compute_reward(achieved, desired)`) store whole episodes in a
+`her.EpisodeBuffer` of `buffer_capacity // episode_length` episode slots and sample with HER's "future"
+relabelling (`her_k` relabelled goals per original; 0 keeps the stored goals). The env's observation must end
+with the goal (`goal_size` floats); the buffer keeps observations without it and the sampler appends the
+(possibly relabelled) goal. Only one-step targets; episodes only truncate, so every transition bootstraps.
+
 Normal SAC (`algo="sac"`) is the same code with the adversary's action fixed to zero (alpha has no effect)
 and no adversary phase, so the protagonist gets the same number of episodes and updates as in Adv-SAC.
 """
@@ -31,12 +48,13 @@ import jax.numpy as jnp
 from brax.training.acme import running_statistics, specs
 from flax import struct
 
-from advjax import disturbance, replay, sharding
+from advjax import disturbance, her, replay, sharding
 from advjax.nstep import nstep_transitions
 from advjax.sac import AgentState, SACConfig, Transition, make_sac
 
 ALGOS = ("adv-sac", "sac")
 ADVERSARY_OBJECTIVES = ("consistent", "literal")
+SCHEDULES = ("alternating", "simultaneous")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +77,8 @@ class TrainConfig:
     buffer_capacity: int = 65_536  # transitions in the replay buffer (both agents' actions per row)
     n_step: int = 1  # n-step returns (1: plain one-step targets)
     normalize_obs: bool = False  # normalise observations with brax's running statistics
+    schedule: str = "alternating"  # "alternating" (Algorithm 1) or "simultaneous" (both update every rollout)
+    her_k: int = 4  # HER "future" relabelled goals per original for goal-conditioned tasks (0: no relabelling)
     seed: int = 0  # PRNG seed of the whole run
     protagonist: SACConfig = dataclasses.field(default_factory=SACConfig)  # protagonist hyperparameters
     adversary: SACConfig = dataclasses.field(default_factory=SACConfig)  # adversary hyperparameters
@@ -78,6 +98,9 @@ class TrainConfig:
             self.adversary_objective in ADVERSARY_OBJECTIVES,
             f"unknown adversary objective {self.adversary_objective!r}; choose one of consistent, literal",
         )
+        check(self.schedule in SCHEDULES,
+              f"unknown schedule {self.schedule!r}; choose one of {', '.join(SCHEDULES)}")
+        check(self.her_k >= 0, f"her_k must be >= 0, got {self.her_k}")
         for name in ("num_envs", "iterations", "iterations_per_chunk", "n_step"):
             check(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("pro_rollouts", "adv_rollouts", "updates_per_rollout", "warmup_rollouts"):
@@ -97,7 +120,9 @@ class TrainConfig:
 
     @property
     def learns_adversary(self) -> bool:
-        return self.algo == "adv-sac" and self.adv_rollouts > 0
+        if self.algo != "adv-sac":
+            return False
+        return self.schedule == "simultaneous" or self.adv_rollouts > 0
 
     @property
     def train_source(self) -> str:
@@ -113,6 +138,8 @@ def budget(cfg: TrainConfig, episode_length: int) -> dict:
     """Derived totals of a run (env steps and updates per agent)."""
     rollout_steps = cfg.num_envs * episode_length
     adv_rollouts = cfg.adv_rollouts if cfg.learns_adversary else 0
+    if cfg.schedule == "simultaneous":  # the adversary learns after every (shared) rollout
+        adv_rollouts = cfg.pro_rollouts if cfg.learns_adversary else 0
     return {
         "env_steps_per_rollout": rollout_steps,
         "warmup_env_steps": cfg.warmup_rollouts * rollout_steps,
@@ -142,7 +169,7 @@ class TrainState:
 
     pro: AgentState  # protagonist
     adv: AgentState  # adversary
-    buffer: replay.ReplayState  # shared replay of Stored rows
+    buffer: Any  # shared replay: replay.ReplayState of Stored rows, or her.EpisodeBuffer for goal tasks
     obs_stats: running_statistics.RunningStatisticsState  # observation normaliser (if enabled)
     alpha: jax.Array  # [] float32 disturbance amplitude (traced: sweeps and schedules never recompile)
     key: jax.Array  # PRNG key
@@ -162,6 +189,10 @@ class Rollout(NamedTuple):
     next_obs: jax.Array
     terminated: jax.Array
     metrics: dict
+    achieved_goal: Any = None  # [T, B, goal_size] goal achieved after each step (goal-conditioned tasks)
+    desired_goal: Any = None  # [T, B, goal_size]
+    adv_obs: Any = None  # [T, B, adv_obs_size] the adversary's own observation (external mode), else None
+    adv_next_obs: Any = None  # [T, B, adv_obs_size]
 
 
 def adversary_action_size(env, mode: str) -> int:
@@ -186,6 +217,14 @@ class Trainer(NamedTuple):
     adv: Any  # SAC functions of the adversary
 
 
+def is_goal_task(env) -> bool:
+    return hasattr(env, "compute_reward")
+
+
+def her_episode_slots(env, cfg: TrainConfig) -> int:
+    return cfg.buffer_capacity // env.episode_length
+
+
 def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
     """Builds the pure functions of a run on `env` (an advjax env object).
 
@@ -193,9 +232,17 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
     buffer's rows and every sampled batch are split along their leading axis, the rest is replicated. None
     (or a one-device mesh) is the single-device program.
     """
+    goal_task = is_goal_task(env)
+    if goal_task and cfg.n_step > 1:
+        raise ValueError(f"n_step {cfg.n_step} is not supported with HER (goal-conditioned {cfg.task}); use 1")
+    if goal_task and cfg.normalize_obs:
+        raise ValueError(f"normalize_obs is not supported with HER (goal-conditioned {cfg.task})")
     if sharding.is_sharded(mesh):
         sharding.check_divisible("num_envs", cfg.num_envs, mesh)
-        sharding.check_divisible("buffer_capacity", cfg.buffer_capacity, mesh)
+        if goal_task:
+            sharding.check_divisible("HER episode slots", her_episode_slots(env, cfg), mesh)
+        else:
+            sharding.check_divisible("buffer_capacity", cfg.buffer_capacity, mesh)
         for who, used in (("protagonist", cfg.pro_rollouts > 0), ("adversary", cfg.learns_adversary)):
             if used:
                 sharding.check_divisible(f"{who} batch_size", getattr(cfg, who).batch_size, mesh)
@@ -205,30 +252,56 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
     mode = cfg.disturbance_mode
     obs_size = env.observation_size
     pro_size, adv_size = protagonist_action_size(env, mode), adversary_action_size(env, mode)
+    own_adv_obs = mode == "external" and hasattr(env, "adversary_obs")
+    adv_obs_size = getattr(env, "adversary_observation_size", obs_size) if own_adv_obs else obs_size
     pro = make_sac(obs_size, pro_size, cfg.protagonist)
-    adv = make_sac(obs_size, adv_size, cfg.adversary_sac())
+    adv = make_sac(adv_obs_size, adv_size, cfg.adversary_sac())
     T, B = env.episode_length, cfg.num_envs
+    goal_size = env.goal_size if goal_task else 0
+    relabel_prob = her.relabel_probability(cfg.her_k)
+
+    def check_her_slots():
+        slots = her_episode_slots(env, cfg)
+        if slots < B:
+            raise ValueError(
+                f"buffer_capacity {cfg.buffer_capacity} holds {slots} episodes of {T} steps, fewer than "
+                f"num_envs {B}; use buffer_capacity >= {B * T}")
+        return slots
+
+    def init_buffer():
+        if not goal_task:
+            example = Stored(
+                obs=jnp.zeros(obs_size, jnp.float32),
+                a_pro=jnp.zeros(pro_size, jnp.float32),
+                a_adv=jnp.zeros(adv_size, jnp.float32),
+                reward=jnp.zeros((), jnp.float32),
+                discount=jnp.zeros((), jnp.float32),
+                next_obs=jnp.zeros(obs_size, jnp.float32),
+            )
+            return replay.init_replay(example, cfg.buffer_capacity)
+        bare, goal = jnp.zeros(obs_size - goal_size, jnp.float32), jnp.zeros(goal_size, jnp.float32)
+        adv_bare = jnp.zeros(adv_obs_size - goal_size, jnp.float32) if own_adv_obs else None
+        example = her.GoalStep(obs=bare, next_obs=bare, achieved_next=goal, desired_goal=goal,
+                               a_pro=jnp.zeros(pro_size, jnp.float32), a_adv=jnp.zeros(adv_size, jnp.float32),
+                               adv_obs=adv_bare, adv_next_obs=adv_bare)
+        return her.init_episode_buffer(example, check_her_slots(), T)
 
     def normalize(obs, stats):
         return running_statistics.normalize(obs, stats) if cfg.normalize_obs else obs
 
     def init(key: jax.Array) -> TrainState:
         k_pro, k_adv, key = jax.random.split(key, 3)
-        example = Stored(
-            obs=jnp.zeros(obs_size, jnp.float32),
-            a_pro=jnp.zeros(pro_size, jnp.float32),
-            a_adv=jnp.zeros(adv_size, jnp.float32),
-            reward=jnp.zeros((), jnp.float32),
-            discount=jnp.zeros((), jnp.float32),
-            next_obs=jnp.zeros(obs_size, jnp.float32),
-        )
+        if mode == "external":
+            alpha = 1.0  # the second robot is not scaled in training
+        else:
+            alpha = cfg.alpha if cfg.algo == "adv-sac" else 0.0
         zero = jnp.zeros((), jnp.int32)
         ts = TrainState(
             pro=pro.init(k_pro),
             adv=adv.init(k_adv),
-            buffer=replay.init_replay(example, cfg.buffer_capacity),
+            buffer=init_buffer(),
             obs_stats=running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32"))),
-            alpha=jnp.asarray(cfg.alpha if cfg.algo == "adv-sac" else 0.0, jnp.float32),
+            alpha=jnp.asarray(alpha, jnp.float32),
             key=key,
             iteration=zero,
             env_steps=zero,
@@ -248,6 +321,8 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
         reset = env.reset if env_params is None else (lambda k: env.reset(k, env_params))
         states = batch_split(jax.vmap(reset)(jax.random.split(k_reset, B)))
 
+        adv_view = (lambda s: jax.vmap(env.adversary_obs)(s)) if own_adv_obs else (lambda s: s.obs)  # noqa: E731
+
         def body(s, k):
             k_pro, k_adv = jax.random.split(k)
             obs = normalize(s.obs, obs_stats)
@@ -255,19 +330,39 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
                 a_pro = jax.random.uniform(k_pro, (B, pro_size), minval=-1.0, maxval=1.0)
             else:
                 a_pro = pro.act(pro_params, obs, k_pro, deterministic)
-            learned = adv.act(adv_params, obs, k_adv, adv_det) if source == "adversary" else None
+            if source == "adversary":
+                learned = adv.act(adv_params, normalize(adv_view(s), obs_stats), k_adv, adv_det)
+            else:
+                learned = None
             a_adv = disturbance.adversary_action(source, learned, (B, adv_size), k_adv)
             s = batch_split(jax.vmap(env.step)(s, disturbance.combine(mode, a_pro, a_adv, alpha)))
-            return s, (a_pro, a_adv, s.reward, s.obs, s.terminated, s.metrics)
+            extra = (s.achieved_goal, s.desired_goal) if goal_task else (None, None)
+            extra += (adv_view(s),) if own_adv_obs else (None,)
+            return s, (a_pro, a_adv, s.reward, s.obs, s.terminated, s.metrics, *extra)
 
         first_obs = states.obs
-        _, (a_pro, a_adv, reward, next_obs, terminated, metrics) = jax.lax.scan(
+        _, (a_pro, a_adv, reward, next_obs, terminated, metrics, achieved, desired, adv_next) = jax.lax.scan(
             body, states, jax.random.split(k_steps, T)
         )
-        obs = jnp.concatenate([first_obs[None], next_obs[:-1]], axis=0)
-        return Rollout(obs, a_pro, a_adv, reward, next_obs, terminated, metrics)
+        shift = lambda first, nxt: jnp.concatenate([first[None], nxt[:-1]], axis=0)  # noqa: E731
+        obs = shift(first_obs, next_obs)
+        adv_obs = shift(adv_view(states), adv_next) if own_adv_obs else None
+        return Rollout(obs, a_pro, a_adv, reward, next_obs, terminated, metrics, achieved, desired, adv_obs,
+                       adv_next)
+
+    def store_episodes(ts: TrainState, r: Rollout) -> TrainState:
+        check_her_slots()
+        bare = lambda x: None if x is None else x[..., : x.shape[-1] - goal_size]  # noqa: E731
+        steps = her.GoalStep(obs=bare(r.obs), next_obs=bare(r.next_obs), achieved_next=r.achieved_goal,
+                             desired_goal=r.desired_goal, a_pro=r.a_pro, a_adv=r.a_adv, adv_obs=bare(r.adv_obs),
+                             adv_next_obs=bare(r.adv_next_obs))
+        episodes = batch_split(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), steps))  # [B, T, ...]
+        ts = ts.replace(buffer=her.insert_episodes(ts.buffer, episodes), env_steps=ts.env_steps + T * B)
+        return sharding.constrain_train_state(ts, mesh)
 
     def store(ts: TrainState, r: Rollout) -> TrainState:
+        if goal_task:
+            return store_episodes(ts, r)
         n = nstep_transitions(r.obs, r.a_pro, r.reward, r.next_obs, r.terminated, cfg.n_step,
                               cfg.protagonist.gamma)
         rows = Stored(obs=n.obs, a_pro=n.action, a_adv=r.a_adv, reward=n.reward, discount=n.discount,
@@ -291,12 +386,21 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
         agent, sac = (ts.pro, pro) if learner == "pro" else (ts.adv, adv)
         batch_size = (cfg.protagonist if learner == "pro" else cfg.adversary).batch_size
 
+        gamma = (cfg.protagonist if learner == "pro" else cfg.adversary).gamma
+
+        def sample(k):
+            if not goal_task:
+                return batch_for(replay.sample(ts.buffer, k, batch_size), learner, ts.obs_stats)
+            batch = her.sample(ts.buffer, k, batch_size, relabel_prob, env.compute_reward, gamma, learner)
+            if learner == "adv" and cfg.adversary_objective == "literal":  # the critic keeps r
+                batch = batch.replace(reward=-batch.reward)
+            return batch
+
         def body(a, k):
             k_sample, k_update = jax.random.split(k)
             # Split over the devices, the batch's losses are still means over the global batch, so XLA's
             # partitioned gradients are per-device partial sums all-reduced: gradients averaged over devices.
-            row = batch_split(replay.sample(ts.buffer, k_sample, batch_size))
-            return sac.update(a, batch_for(row, learner, ts.obs_stats), k_update)
+            return sac.update(a, batch_split(sample(k_sample)), k_update)
 
         agent, metrics = jax.lax.scan(body, agent, jax.random.split(key, cfg.updates_per_rollout))
         metrics = jax.tree.map(jnp.mean, metrics)
@@ -307,13 +411,21 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
         r = rollout(ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, ts.alpha, k_roll,
                     cfg.train_source)
         ts = store(ts.replace(key=key), r)
-        ts, losses = learn(ts, learner, k_learn)
         steps = T * B
+        summary = jax.tree.map(jnp.mean, episode_summary(r))
+        if learner == "both":  # simultaneous schedule: the protagonist, then the adversary
+            k_pro, k_adv = jax.random.split(k_learn)
+            ts, pro_losses = learn(ts, "pro", k_pro)
+            ts, adv_losses = learn(ts, "adv", k_adv)
+            ts = ts.replace(pro_env_steps=ts.pro_env_steps + steps, adv_env_steps=ts.adv_env_steps + steps)
+            return ts, {**{f"pro/{k}": v for k, v in {**summary, **pro_losses}.items()},
+                        **{f"adv/{k}": v for k, v in {**summary, **adv_losses}.items()}}
+        ts, losses = learn(ts, learner, k_learn)
         if learner == "pro":
             ts = ts.replace(pro_env_steps=ts.pro_env_steps + steps)
         else:
             ts = ts.replace(adv_env_steps=ts.adv_env_steps + steps)
-        return ts, {**jax.tree.map(jnp.mean, episode_summary(r)), **losses}
+        return ts, {**summary, **losses}
 
     def phase(ts: TrainState, learner: str, n_rollouts: int):
         ts, m = jax.lax.scan(lambda s, _: rollout_and_learn(s, learner), ts, None, length=n_rollouts)
@@ -321,12 +433,17 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
 
     def iteration(ts: TrainState, _):
         metrics = {}
-        if cfg.pro_rollouts:
-            ts, m = phase(ts, "pro", cfg.pro_rollouts)
-            metrics.update({f"pro/{k}": v for k, v in m.items()})
-        if cfg.learns_adversary:
-            ts, m = phase(ts, "adv", cfg.adv_rollouts)
-            metrics.update({f"adv/{k}": v for k, v in m.items()})
+        if cfg.schedule == "simultaneous":
+            if cfg.pro_rollouts:
+                ts, m = phase(ts, "both" if cfg.learns_adversary else "pro", cfg.pro_rollouts)
+                metrics.update(m if cfg.learns_adversary else {f"pro/{k}": v for k, v in m.items()})
+        else:
+            if cfg.pro_rollouts:
+                ts, m = phase(ts, "pro", cfg.pro_rollouts)
+                metrics.update({f"pro/{k}": v for k, v in m.items()})
+            if cfg.learns_adversary:
+                ts, m = phase(ts, "adv", cfg.adv_rollouts)
+                metrics.update({f"adv/{k}": v for k, v in m.items()})
         ts = ts.replace(iteration=ts.iteration + 1)
         metrics.update(iteration=ts.iteration, env_steps=ts.env_steps)
         return ts, metrics

@@ -102,3 +102,19 @@ def test_ring_overwrites_oldest_episodes_and_checks_size():
     with pytest.raises(ValueError, match="cannot insert"):
         her.insert_episodes(her.init_episode_buffer(ex, 2, 3), make_episodes(3, 3))
     assert her.relabel_probability(4) == pytest.approx(0.8)
+
+
+def test_adversary_sees_its_own_stored_observations_with_the_same_goal():
+    base = filled(5, 4, 5)
+    data = base.data.replace(adv_obs=-base.data.obs - 1000.0, adv_next_obs=-base.data.next_obs - 1000.0)
+    buf = base.replace(data=data)
+    key = jax.random.key(4)
+    pro = her.sample(buf, key, 256, 0.8, compute_reward, 0.98, "pro")
+    adv = her.sample(buf, key, 256, 0.8, compute_reward, 0.98, "adv")
+    np.testing.assert_array_equal(np.asarray(adv.obs[:, 0]), -np.asarray(pro.obs[:, 0]) - 1000.0)
+    np.testing.assert_array_equal(np.asarray(adv.next_obs[:, 0]), -np.asarray(pro.next_obs[:, 0]) - 1000.0)
+    np.testing.assert_array_equal(np.asarray(adv.obs[:, 1:]), np.asarray(pro.obs[:, 1:]))
+    np.testing.assert_array_equal(np.asarray(adv.reward), -np.asarray(pro.reward))
+    # Without stored adversary observations it falls back to the protagonist's.
+    plain = her.sample(base, key, 256, 0.8, compute_reward, 0.98, "adv")
+    np.testing.assert_array_equal(np.asarray(plain.obs), np.asarray(pro.obs))
