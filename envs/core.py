@@ -75,6 +75,14 @@ def apply_profile(mj_model: mujoco.MjModel, profile: PhysicsProfile) -> mujoco.M
     return mj_model
 
 
+def load_task_model(task: str, xml_path: str, profile: PhysicsProfile, control_dt: float) -> mujoco.MjModel:
+    """The task's MJCF compiled with `profile` applied; the profile must keep the task's control period."""
+    if abs(profile.control_dt - control_dt) > 1e-9:
+        raise ValueError(f"{task}: a physics profile must keep the control period of {control_dt:g} s, "
+                         f"got {profile.timestep:g} s x {profile.n_substeps}")
+    return apply_profile(mujoco.MjModel.from_xml_path(xml_path), profile)
+
+
 def physics_step(model: mjx.Model, data: mjx.Data, n_substeps: int) -> mjx.Data:
     """Advances `data` by `n_substeps` MJX steps holding `data.ctrl` fixed."""
 

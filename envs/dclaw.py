@@ -14,12 +14,11 @@ import os
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import PhysicsProfile, State, apply_profile, physics_step, validate_task_config, wrap_angle
+from envs.core import PhysicsProfile, State, load_task_model, physics_step, validate_task_config, wrap_angle
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "dclaw_turn.xml")
 
@@ -100,10 +99,8 @@ class DClawTurnFixed:
     def __init__(self, config: DClawTurnConfig):
         self.config = config
         self.profile = PROFILES[config.physics]
-        if abs(self.profile.control_dt - CONTROL_DT) > 1e-9:
-            raise ValueError("DClawTurnFixed: a physics profile must keep the 10 Hz control period")
         self.episode_length = config.episode_length
-        mj_model = apply_profile(mujoco.MjModel.from_xml_path(XML_PATH), self.profile)
+        mj_model = load_task_model(self.name, XML_PATH, self.profile, CONTROL_DT)
         self.mj_model = mj_model
         jnt = [mj_model.joint(n).id for n in CLAW_JOINTS]
         self.claw_qpos = np.array([mj_model.jnt_qposadr[j] for j in jnt])

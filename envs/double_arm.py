@@ -42,7 +42,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import PhysicsProfile, State, apply_profile, physics_step, validate_task_config
+from envs.core import PhysicsProfile, State, load_task_model, physics_step, validate_task_config
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "double_arm_pick.xml")
 
@@ -204,11 +204,9 @@ class DoubleArmPick:
     def __init__(self, config: DoubleArmConfig):
         self.config = config
         self.profile = PROFILES[config.physics]
-        if abs(self.profile.control_dt - CONTROL_DT) > 1e-9:
-            raise ValueError("DoubleArmPick: a physics profile must keep the 25 Hz control period")
         self.episode_length = config.episode_length
         self.dt = self.profile.control_dt
-        base = apply_profile(mujoco.MjModel.from_xml_path(XML_PATH), self.profile)
+        base = load_task_model(self.name, XML_PATH, self.profile, CONTROL_DT)
         m = base
         jq = lambda n: int(m.jnt_qposadr[m.joint(n).id])  # noqa: E731
         jv = lambda n: int(m.jnt_dofadr[m.joint(n).id])  # noqa: E731
@@ -227,7 +225,7 @@ class DoubleArmPick:
         self._high = np.asarray(config.workspace_high, np.float64)
         self.mjx_model = mjx.put_model(base, impl=config.impl)
         # Plain MuJoCo model with the config's parameters written in: the reference for `c_step`.
-        self.mj_model = apply_profile(mujoco.MjModel.from_xml_path(XML_PATH), self.profile)
+        self.mj_model = load_task_model(self.name, XML_PATH, self.profile, CONTROL_DT)
         self._write_params_c(self.mj_model, config.block_mass_scale, config.friction)
         self._qpos0, self.height_offset = self._settle()
 
