@@ -165,11 +165,12 @@ _CONFIG_FLAGS = ("task", "algo", "alpha", "seed", "num_envs", "updates_per_rollo
                  "physics", "adversary_objective", "n_step", "schedule", "her_k")
 
 
-def format_line(m: dict, steps_per_s: float) -> str:
+def format_line(m: dict, steps_per_s: float, episode_length: int) -> str:
     def g(k, fmt="{:.1f}"):
         return fmt.format(m[k]) if k in m else "-"
 
     parts = [f"it {int(m['iteration']):4d}", f"env steps {int(m['env_steps']):9d}",
+             f"episodes {int(m['env_steps']) // episode_length:7d}",
              f"pro return {g('pro/return')}", f"pro success {g('pro/success_once', '{:.2f}')}",
              f"pro Qloss {g('pro/critic_loss', '{:.3g}')}", f"pro T {g('pro/temperature', '{:.3g}')}"]
     if "adv/return" in m:
@@ -293,7 +294,7 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
                 for k, v in row.items() if primary else ():
                     writer.add_scalar(k, v, int(row["env_steps"]))
                 if not quiet:
-                    log(format_line(row, rate))
+                    log(format_line(row, rate, env.episode_length))
             jsonl.flush()
             ckpts.save(int(ts.iteration), ts)
             if primary:
