@@ -40,6 +40,24 @@ class State:
     desired_goal: Optional[jax.Array] = None  # [goal_size] for goal-conditioned tasks
 
 
+def reset_state(data, obs, params, metrics: dict, key, achieved_goal=None, desired_goal=None) -> State:
+    """The State right after a reset: zero reward, neither terminated nor truncated, step 0, and `metrics`
+    (a dict with the structure `step` returns) zeroed."""
+    return State(
+        data=data,
+        obs=obs,
+        reward=jnp.zeros((), jnp.float32),
+        terminated=jnp.asarray(False),
+        truncated=jnp.asarray(False),
+        step_count=jnp.zeros((), jnp.int32),
+        params=params,
+        metrics=jax.tree.map(jnp.zeros_like, metrics),
+        key=key,
+        achieved_goal=achieved_goal,
+        desired_goal=desired_goal,
+    )
+
+
 @dataclasses.dataclass(frozen=True)
 class PhysicsProfile:
     """MuJoCo solver settings for one named accuracy/speed trade-off."""

@@ -18,7 +18,8 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import PhysicsProfile, State, load_task_model, physics_step, validate_task_config, wrap_angle
+from envs.core import (PhysicsProfile, State, load_task_model, physics_step, reset_state, validate_task_config,
+                        wrap_angle)
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "dclaw_turn.xml")
 
@@ -145,20 +146,8 @@ class DClawTurnFixed:
         data = data.replace(ctrl=jnp.asarray(RESET_POSE, jnp.float32))
         data = mjx.forward(model, data)
         zeros = jnp.zeros(self.action_size, jnp.float32)
-        obs = self._observe(data, zeros)
         metrics = self._metrics(data, jnp.asarray(False))
-        metrics = jax.tree.map(jnp.zeros_like, metrics)
-        return State(
-            data=data,
-            obs=obs,
-            reward=jnp.zeros((), jnp.float32),
-            terminated=jnp.asarray(False),
-            truncated=jnp.asarray(False),
-            step_count=jnp.zeros((), jnp.int32),
-            params=params,
-            metrics=metrics,
-            key=key,
-        )
+        return reset_state(data, self._observe(data, zeros), params, metrics, key)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One 10 Hz env step: map the action to servo set-points, hold them for the physics substeps."""

@@ -42,7 +42,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import PhysicsProfile, State, load_task_model, physics_step, validate_task_config
+from envs.core import PhysicsProfile, State, load_task_model, physics_step, reset_state, validate_task_config
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "double_arm_pick.xml")
 
@@ -290,20 +290,9 @@ class DoubleArmPick:
         # first `step` computes everything else.
         data = mjx.kinematics(model, data)
         achieved = qpos[self._block_q : self._block_q + 3]
-        metrics = jax.tree.map(jnp.zeros_like, self._metrics(achieved, goal, jnp.asarray(False)))
-        return State(
-            data=data,
-            obs=self._agent_obs(data.qpos, data.qvel, goal, 0, jnp),
-            reward=jnp.zeros((), jnp.float32),
-            terminated=jnp.asarray(False),
-            truncated=jnp.asarray(False),
-            step_count=jnp.zeros((), jnp.int32),
-            params=params,
-            metrics=metrics,
-            key=key,
-            achieved_goal=achieved,
-            desired_goal=goal,
-        )
+        return reset_state(data, self._agent_obs(data.qpos, data.qvel, goal, 0, jnp), params,
+                           self._metrics(achieved, goal, jnp.asarray(False)), key,
+                           achieved_goal=achieved, desired_goal=goal)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One 25 Hz step: both robots' mocap targets and finger set-points, held for the physics substeps."""

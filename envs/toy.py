@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from envs.core import State
+from envs.core import State, reset_state
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,10 +57,7 @@ class PointReach:
         params = self.default_params() if params is None else params
         key, sub = jax.random.split(key)
         pos = jax.random.uniform(sub, (2,), minval=-1.0, maxval=1.0)
-        metrics = jax.tree.map(jnp.zeros_like, self._metrics(pos, jnp.asarray(False)))
-        return State(data=pos, obs=pos, reward=jnp.float32(0), terminated=jnp.asarray(False),
-                     truncated=jnp.asarray(False), step_count=jnp.int32(0), params=params,
-                     metrics=metrics, key=key)
+        return reset_state(pos, pos, params, self._metrics(pos, jnp.asarray(False)), key)
 
     def step(self, state: State, action) -> State:
         pos = jnp.clip(state.data + state.params.speed * jnp.clip(action, -1.0, 1.0), -2.0, 2.0)
