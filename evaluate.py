@@ -50,7 +50,7 @@ class Policy:
     can_sample: bool = True  # False for exports without a log-std head: use them deterministically
 
 
-def load(path: str, role: str = "protagonist") -> Policy:
+def load(path: str) -> Policy:
     """A run directory (its latest checkpoint) or an exported `policy_*.npz`."""
     import jax
     import numpy as np
@@ -179,7 +179,7 @@ def main(argv=None):
 
         shared_adv = None
         if args.adversary_from:
-            shared_adv = load(args.adversary_from, "adversary")
+            shared_adv = load(args.adversary_from)
             shared_adv = shared_adv.adversary or shared_adv
         results, sweeps, valves, mismatches = [], [], [], []
         for path in args.runs:
