@@ -4,6 +4,7 @@
     python train.py --task DClawTurnFixed --algo sac --preset gpu --out runs/sac
     python train.py --resume runs/sac --iterations 96
     python train.py --task DoubleArmPick --algo adv-sac --preset gpu   # the adversary is the second robot
+    python train.py --alpha 0.2,0.4,0.6,0.8 --seeds 4 --preset gpu --out runs/pop   # a population, one program
 
 Presets: `tiny` (default; a few minutes on a laptop CPU), `paper` (the paper's settings: 100-episode
 phases, batch 256, one update per env step, about 1M env steps per agent), `gpu` (the same env-step budget
@@ -12,6 +13,11 @@ spread over 512 parallel envs with large batches). Every field of the preset can
 DoubleArmPick (goal-conditioned, HER) trains in external mode, the adversary driving the second robot
 (normal SAC locks that robot at zero action), with the simultaneous schedule of the paper's two-robot code
 (`--schedule alternating` for Algorithm 1), and has its own values for some preset fields (TASK_PRESETS).
+
+Population: several training alphas and/or `--seeds N` train every (alpha, seed) member in one vmapped,
+compiled run (advjax.population); each member has its own protagonist, adversary, buffer and key, and is
+the same as the run `--alpha a --seed s` alone. Members' policies are exported to DIR/members/a<alpha>-s<seed>/
+and `evaluate.py DIR` evaluates them all (with mean and spread over seeds).
 """
 
 from __future__ import annotations
@@ -63,10 +69,13 @@ def parse_args(argv):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default=None, help="DClawTurnFixed (default) or PointReach (a tiny test task)")
     p.add_argument("--algo", default=None, help="adv-sac (default) or sac (adversary locked to zero)")
-    p.add_argument("--alpha", type=float, default=None, help="disturbance amplitude for adv-sac (default 0.6)")
+    p.add_argument("--alpha", default=None,
+                   help="disturbance amplitude for adv-sac (default 0.6); several, comma-separated, train a population")
+    p.add_argument("--seeds", type=int, default=None, metavar="N",
+                   help="train N seeds (--seed .. --seed+N-1) of every alpha as one vmapped population")
     p.add_argument("--preset", default="tiny", help=f"one of {', '.join(PRESETS)} (default tiny)")
     p.add_argument("--seed", type=int, default=None, help="PRNG seed (default 0)")
-    p.add_argument("--out", default=None, help="run directory (default runs/<task>-<algo>-<preset>-s<seed>)")
+    p.add_argument("--out", default=None, help="run directory (default runs/<task>-<algo>-<preset>-s<seed>, or -pop for a population)")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR exactly")
     p.add_argument("--iterations", type=int, default=None, help="protagonist+adversary iterations in total")
     p.add_argument("--num-envs", type=int, default=None, help="parallel envs (one rollout = that many episodes)")
@@ -115,7 +124,9 @@ def build_config(args):
     preset.update(TASK_DEFAULTS.get(task, {}), **per_task)
     if args.batch_size is not None:
         sac["batch_size"] = args.batch_size
-    flags = dict(task=args.task, algo=args.algo, alpha=args.alpha, seed=args.seed, iterations=args.iterations,
+    alphas = parse_alphas(args.alpha)
+    flags = dict(task=args.task, algo=args.algo, alpha=alphas[0] if alphas else None, seed=args.seed,
+                 iterations=args.iterations,
                  num_envs=args.num_envs, updates_per_rollout=args.updates_per_rollout,
                  buffer_capacity=args.buffer_capacity, physics=args.physics,
                  adversary_objective=args.adversary_objective, n_step=args.n_step, schedule=args.schedule,
@@ -134,6 +145,43 @@ def build_config(args):
         raise UsageError(str(e)) from None
 
 
+def parse_alphas(text):
+    """The --alpha flag: None, or a list of finite amplitudes >= 0."""
+    if text is None:
+        return None
+    try:
+        values = [float(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"--alpha must be a number or comma-separated numbers, got {text!r}") from None
+    if not values:
+        raise UsageError("--alpha is empty; give e.g. 0.6 or 0.2,0.4,0.6,0.8")
+    for a in values:
+        if not (math.isfinite(a) and a >= 0):
+            raise UsageError(f"alpha must be a finite number >= 0, got {a}")
+    return values
+
+
+def population_members(args, cfg):
+    """[(alpha, seed)] of a population run, or None for a single run."""
+    alphas = parse_alphas(args.alpha) or [cfg.alpha]
+    if args.seeds is not None and args.seeds < 1:
+        raise UsageError(f"--seeds must be >= 1, got {args.seeds}")
+    seeds = [cfg.seed + i for i in range(args.seeds or 1)]
+    if len(alphas) == 1 and len(seeds) == 1:
+        return None
+    if len(set(alphas)) != len(alphas):
+        raise UsageError(f"--alpha lists an amplitude twice: {args.alpha}")
+    if cfg.algo == "sac" and len(alphas) > 1:
+        raise UsageError("--algo sac ignores alpha; give one alpha (or none) and --seeds N")
+    if cfg.disturbance_mode == "external" and len(alphas) > 1:
+        raise UsageError(f"{cfg.task} trains with the second robot at alpha 1; give --seeds N, not several alphas")
+    return [(a, s) for a in alphas for s in seeds]
+
+
+def member_name(alpha: float, seed: int) -> str:
+    return f"a{alpha:g}-s{seed}"
+
+
 def resumed_config(args):
     """The checkpoint's config; flags may only extend the run (--iterations), nothing else."""
     from advjax import checkpoint
@@ -142,7 +190,11 @@ def resumed_config(args):
         saved, options = checkpoint.read_config(args.resume)
     except ValueError as e:
         raise UsageError(str(e)) from None
+    if "population" in options and (args.alpha is not None or args.seeds is not None or args.seed is not None):
+        raise UsageError(f"--resume {args.resume}: a population's alphas and seeds are fixed; drop --alpha/--seed/--seeds")
     given = {k: v for k, v in vars(args).items() if v is not None and k in _CONFIG_FLAGS}
+    if "alpha" in given:
+        given["alpha"] = parse_alphas(args.alpha)[0]
     if given or args.batch_size is not None:
         requested = build_config(args)
         bad = checkpoint.incompatible_fields(saved, requested)
@@ -209,11 +261,31 @@ def make_device_mesh(devices=None):
     return make_mesh(available[:n]) if n > 1 else None
 
 
+def format_population_line(m: dict, steps_per_s: float) -> str:
+    """One iteration of a population: mean [min, max] over members of the key metrics."""
+    def g(k, fmt="{:.1f}"):
+        if k not in m:
+            return "-"
+        v = np.asarray(m[k])
+        return f"{fmt.format(v.mean())} [{fmt.format(v.min())}, {fmt.format(v.max())}]"
+
+    import numpy as np
+
+    parts = [f"it {int(np.asarray(m['iteration'])[0]):4d}", f"env steps/member {int(np.asarray(m['env_steps'])[0]):9d}",
+             f"pro return {g('pro/return')}", f"pro success {g('pro/success_once', '{:.2f}')}"]
+    if "adv/return" in m:
+        parts.append(f"adv return {g('adv/return')}")
+    parts.append(f"{steps_per_s:,.0f} steps/s (all members)")
+    return " | ".join(parts)
+
+
 def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max_chunks=None,
-          quiet: bool = False, log=print, time_limit=None, devices=None):
+          quiet: bool = False, log=print, time_limit=None, devices=None, members=None):
     """Runs (or resumes) training into `run_dir`; returns (final TrainState, list of per-iteration metrics).
 
     `devices`: spread the run over the first that many devices (default all; one device: no sharding).
+    `members`: [(alpha, seed)] trains that population in one vmapped program (every TrainState leaf gets a
+    leading member axis; metrics rows carry `member`, `alpha` and `seed`).
     """
     import jax
     import numpy as np
@@ -226,7 +298,9 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
 
     env_kwargs = {"physics": cfg.physics} if cfg.task != "PointReach" else {}
     env = envs.make(cfg.task, **env_kwargs)
-    mesh = make_device_mesh(devices)  # None on one device: the single-device program
+    if members and (devices or 1) > 1:
+        raise UsageError("population training runs on one device; pass --devices 1")
+    mesh = make_device_mesh(1 if members else devices)  # None on one device: the single-device program
     if mesh is None:
         trainer = make_trainer(env, cfg)
     else:
@@ -241,28 +315,46 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
         from jax.experimental import multihost_utils
 
         multihost_utils.sync_global_devices("advjax train: run directory checked")
-    ts = jax.jit(trainer.init)(jax.random.key(cfg.seed))  # with a mesh, already laid out over it
+    init, warmup, train_chunk = trainer.init, trainer.warmup, trainer.train_chunk
+    if members:
+        from advjax.population import make_population, member_keys
+
+        pop = make_population(trainer)
+        alphas = np.asarray([a for a, _ in members], np.float32)
+        if cfg.algo == "sac" or cfg.disturbance_mode == "external":
+            alphas = np.full(len(members), 0.0 if cfg.algo == "sac" else 1.0, np.float32)  # as trainer.init sets
+        keys = member_keys([s for _, s in members])
+        init, warmup, train_chunk = (lambda _: pop.init(keys, alphas)), pop.warmup, pop.train_chunk
+    ts = jax.jit(init)(jax.random.key(cfg.seed))  # with a mesh, already laid out over it
+    first = lambda x: int(np.asarray(x).reshape(-1)[0])  # noqa: E731 - a counter (equal over members)
     if resume:
         ts = shard_train_state(ckpts.restore(ts), mesh)
-        log(f"resumed {run_dir} at iteration {int(ts.iteration)} ({int(ts.env_steps)} env steps)")
+        log(f"resumed {run_dir} at iteration {first(ts.iteration)} ({first(ts.env_steps)} env steps)")
     else:
         if primary:
-            checkpoint.write_config(run_dir, cfg, {"save_buffer": save_buffer})
+            options = {"save_buffer": save_buffer}
+            if members:
+                options["population"] = {"alphas": [a for a, _ in members], "seeds": [s for _, s in members]}
+            checkpoint.write_config(run_dir, cfg, options)
         b = budget(cfg, env.episode_length)
         how = f"alpha={cfg.alpha}" if cfg.disturbance_mode == "internal" else "external, alpha 1 in training"
+        if members:
+            how = f"population of {len(members)} (alpha, seed): {', '.join(member_name(*m) for m in members)}"
         log(f"{cfg.task} {cfg.algo} {how}, {cfg.schedule}: {cfg.iterations} iterations, {b['pro_env_steps']:,} "
             f"protagonist and {b['adv_env_steps']:,} adversary env steps, {b['pro_updates']:,}+"
-            f"{b['adv_updates']:,} updates, into {run_dir}")
+            f"{b['adv_updates']:,} updates{' per member' if members else ''}, into {run_dir}")
         t0 = time.perf_counter()
-        ts = jax.block_until_ready(jax.jit(trainer.warmup, donate_argnums=0)(ts))
-        log(f"warmup: {int(ts.env_steps):,} random env steps in {time.perf_counter() - t0:.1f} s (with compile)")
+        ts = jax.block_until_ready(jax.jit(warmup, donate_argnums=0)(ts))
+        log(f"warmup: {first(ts.env_steps):,} random env steps{' per member' if members else ''} in "
+            f"{time.perf_counter() - t0:.1f} s (with compile)")
     t0 = time.perf_counter()
-    chunk = jax.jit(trainer.train_chunk, donate_argnums=0).lower(ts).compile()
+    chunk = jax.jit(train_chunk, donate_argnums=0).lower(ts).compile()
     log(f"compiled the training chunk in {time.perf_counter() - t0:.1f} s")
     started = time.perf_counter()
     writer = SummaryWriter(run_dir) if primary else None
     history = []
-    done_chunks = int(ts.iteration) // cfg.iterations_per_chunk
+    done_chunks = first(ts.iteration) // cfg.iterations_per_chunk
+    n_members = len(members) if members else 1
     total_chunks = cfg.iterations // cfg.iterations_per_chunk
     ran = 0
     with open(os.path.join(run_dir, "metrics.jsonl") if primary else os.devnull, "a") as jsonl:
@@ -270,39 +362,73 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
             if max_chunks is not None and ran >= max_chunks:
                 break
             if time_limit is not None and time.perf_counter() - started > time_limit:
-                log(f"time limit reached after iteration {int(ts.iteration)}; continue with --resume {run_dir}")
+                log(f"time limit reached after iteration {first(ts.iteration)}; continue with --resume {run_dir}")
                 break
-            steps_before, t0 = int(ts.env_steps), time.perf_counter()
+            steps_before, t0 = first(ts.env_steps), time.perf_counter()
             ts, metrics = chunk(ts)
             metrics = jax.device_get(metrics)
             secs = time.perf_counter() - t0
-            rate = (int(ts.env_steps) - steps_before) / secs
-            bad = first_non_finite(ts, metrics)
-            if bad:
-                agent, what, i = bad
-                it = int(metrics["iteration"][max(i, 0)])
-                raise FloatingPointError(
-                    f"non-finite {what} of the {agent} at iteration {it}; stopped without saving, the last "
-                    f"good checkpoint in {run_dir}/checkpoints is intact (lower the learning rates or "
-                    f"enable --n-step/LayerNorm and resume)"
-                )
-            for i in range(cfg.iterations_per_chunk):
-                row = {k: float(np.asarray(v)[i]) for k, v in metrics.items()}
-                row.update(chunk_seconds=secs, steps_per_s=rate)
-                history.append(row)
-                jsonl.write(json.dumps(row) + "\n")
-                for k, v in row.items() if primary else ():
-                    writer.add_scalar(k, v, int(row["env_steps"]))
-                if not quiet:
-                    log(format_line(row, rate, env.episode_length))
+            rate = (first(ts.env_steps) - steps_before) * n_members / secs
+            per_member = [metrics] if not members else [jax.tree.map(lambda x: x[i], metrics) for i in range(n_members)]
+            for i, m in enumerate(per_member):
+                bad = first_non_finite(ts if not members else population_member(ts, i), m)
+                if bad:
+                    agent, what, j = bad
+                    it = int(m["iteration"][max(j, 0)])
+                    who = f" (population member {member_name(*members[i])})" if members else ""
+                    raise FloatingPointError(
+                        f"non-finite {what} of the {agent}{who} at iteration {it}; stopped without saving, the "
+                        f"last good checkpoint in {run_dir}/checkpoints is intact (lower the learning rates or "
+                        f"enable --n-step/LayerNorm and resume)"
+                    )
+            for j in range(cfg.iterations_per_chunk):
+                for i, m in enumerate(per_member):
+                    row = {k: float(np.asarray(v)[j]) for k, v in m.items()}
+                    row.update(chunk_seconds=secs, steps_per_s=rate)
+                    prefix = ""
+                    if members:
+                        row.update(member=i, alpha=members[i][0], seed=members[i][1])
+                        prefix = f"{member_name(*members[i])}/"
+                    history.append(row)
+                    jsonl.write(json.dumps(row) + "\n")
+                    for k, v in row.items() if primary else ():
+                        writer.add_scalar(prefix + k, v, int(row["env_steps"]))
+                    if not quiet and not members:
+                        log(format_line(row, rate, env.episode_length))
+                if not quiet and members:
+                    log(format_population_line({k: np.asarray(v)[:, j] for k, v in metrics.items()}, rate))
             jsonl.flush()
-            ckpts.save(int(ts.iteration), ts)
+            ckpts.save(first(ts.iteration), ts)
             if primary:
-                checkpoint.export_policies(run_dir, ts, cfg, env)
+                export_all(run_dir, ts, cfg, env, members)
             ran += 1
     if primary:
         writer.close()
     return ts, history, env, trainer
+
+
+def population_member(ts, i):
+    from advjax.population import member
+
+    return member(ts, i)
+
+
+def export_all(run_dir, ts, cfg, env, members=None):
+    """The run's policy exports; a population's under run_dir/members/<a..-s..>/ with their own config."""
+    from advjax import checkpoint
+
+    if not members:
+        return checkpoint.export_policies(run_dir, ts, cfg, env)
+    paths = []
+    for i, (alpha, seed) in enumerate(members):
+        d = os.path.join(run_dir, "members", member_name(alpha, seed))
+        os.makedirs(d, exist_ok=True)
+        paths += checkpoint.export_policies(d, population_member(ts, i), member_config(cfg, alpha, seed), env)
+    return paths
+
+
+def member_config(cfg, alpha, seed):
+    return dataclasses.replace(cfg, alpha=alpha, seed=seed)
 
 
 def main(argv=None):
@@ -316,25 +442,41 @@ def main(argv=None):
         if args.resume:
             cfg, options = resumed_config(args)
             run_dir, save_buffer = args.resume, options.get("save_buffer", True)
+            pop = options.get("population")
+            members = list(zip(pop["alphas"], pop["seeds"])) if pop else None
+            if not pop and (len(parse_alphas(args.alpha) or [0]) > 1 or (args.seeds or 1) > 1):
+                raise UsageError(f"--resume {args.resume}: a single run cannot become a population; use --out")
         else:
             cfg = build_config(args)
-            run_dir = args.out or os.path.join("runs", f"{cfg.task}-{cfg.algo}-{args.preset}-s{cfg.seed}")
+            members = population_members(args, cfg)
+            kind = "pop" if members else f"s{cfg.seed}"
+            run_dir = args.out or os.path.join("runs", f"{cfg.task}-{cfg.algo}-{args.preset}-{kind}")
             save_buffer = not args.no_save_buffer
             if os.path.exists(os.path.join(run_dir, "config.json")):
                 raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
         t0 = time.perf_counter()
         ts, history, env, trainer = train(cfg, run_dir, resume=bool(args.resume), save_buffer=save_buffer,
                                           max_chunks=args.max_chunks, quiet=args.quiet,
-                                          time_limit=args.time_limit, devices=args.devices)
-        print(f"trained to iteration {int(ts.iteration)} ({int(ts.env_steps):,} env steps) in "
+                                          time_limit=args.time_limit, devices=args.devices, members=members)
+        import numpy as np
+
+        it, steps = (int(np.asarray(x).reshape(-1)[0]) for x in (ts.iteration, ts.env_steps))
+        who = f" for each of {len(members)} members" if members else ""
+        print(f"trained to iteration {it} ({steps:,} env steps{who}) in "
               f"{time.perf_counter() - t0:.1f} s; checkpoints and policies in {run_dir}")
         if args.eval_episodes:
             from advjax.evaluation import evaluate_run_state, format_table
 
-            results = evaluate_run_state(env, trainer, ts, cfg, episodes=args.eval_episodes)
+            results = []
+            for i, (alpha, seed) in enumerate(members or [(cfg.alpha, cfg.seed)]):
+                member_ts = population_member(ts, i) if members else ts
+                res = evaluate_run_state(env, trainer, member_ts, member_config(cfg, alpha, seed),
+                                         episodes=args.eval_episodes)
+                results.append({**res, "seed": seed})
+                print(f"## {member_name(alpha, seed)}" if members else "")
+                print(format_table(res))
             with open(os.path.join(run_dir, "eval.json"), "w") as f:
-                json.dump(results, f, indent=1)
-            print(format_table(results))
+                json.dump(results if members else results[0], f, indent=1)
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The DClawTurnFixed GPU sessions behind benchmarks/RESULTS.md. Every result lands in $OUT.
-#   OUT=dir bash benchmarks/run_dclaw_gpu.sh env     # raw env throughput of both profiles, fast-vs-faithful drift
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh env     # raw env throughput (both tasks, both profiles), drift
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh train   # Adv-SAC (alpha 0.6) and SAC, gpu preset; Table I evaluation
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh pick    # DoubleArmPick SAC and Adv-SAC, gpu preset; their evaluation
 # Environment: ALGOS (default "adv-sac sac"), TRAIN_LIMIT seconds per run (default 140), EVAL=0 skips evaluation.
 set -u -o pipefail
 OUT=${OUT:-results_gpu}
@@ -12,10 +13,12 @@ log() { grep -v "import warp" | tee -a "$OUT/session_$1.log"; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>&1 | log "$1"
 python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())" 2>&1 | log "$1"
 if [ "$1" = env ]; then
-  timeout 100 python3 benchmarks/env_throughput.py --profiles fast --batch-sizes 1 1024 8192 32768 \
-    --steps 10 --out "$OUT/throughput_fast.json" 2>&1 | log env
-  timeout 60 python3 benchmarks/env_throughput.py --profiles faithful --batch-sizes 1 1024 4096 \
-    --steps 2 --out "$OUT/throughput_faithful.json" 2>&1 | log env
+  timeout 150 python3 benchmarks/env_throughput.py --profiles fast --batch-sizes 1 1024 4096 8192 16384 32768 65536 \
+    --steps 10 --out "$OUT/throughput_dclaw_fast.json" 2>&1 | log env
+  timeout 100 python3 benchmarks/env_throughput.py --profiles faithful --batch-sizes 1 1024 8192 32768 \
+    --steps 2 --max-seconds 20 --out "$OUT/throughput_dclaw_faithful.json" 2>&1 | log env
+  timeout 120 python3 benchmarks/env_throughput.py --task DoubleArmPick --profiles fast faithful \
+    --batch-sizes 1024 8192 32768 --steps 10 --max-seconds 20 --out "$OUT/throughput_double_arm.json" 2>&1 | log env
   timeout 70 python3 benchmarks/physics_drift.py --batch 128 --out "$OUT/drift.json" 2>&1 | log env
 fi
 if [ "$1" = train ]; then
@@ -23,7 +26,16 @@ if [ "$1" = train ]; then
     timeout $((TRAIN_LIMIT + 100)) python3 train.py --task DClawTurnFixed --algo $algo --alpha 0.6 --preset gpu \
       --out "runs/$algo" --time-limit "$TRAIN_LIMIT" 2>&1 | log train
   done
-  [ "${EVAL:-1}" = 1 ] && timeout 90 python3 evaluate.py runs/adv-sac runs/sac --adversary-from runs/adv-sac --episodes 100 \
-    --alphas 0,0.5,0.8,1.0 --out "$OUT/table1.json" 2>&1 | log train
+  [ "${EVAL:-1}" = 1 ] && timeout 150 python3 evaluate.py runs/adv-sac ${SAC_RUN:-runs/sac} --adversary-from runs/adv-sac \
+    --episodes 100 --alphas 0,0.5,0.8,1.0 --out "$OUT/table1.json" 2>&1 | log train
   tar czf "$OUT/runs.tgz" runs/*/config.json runs/*/metrics.jsonl runs/*/policy_*.npz 2>/dev/null
+fi
+if [ "$1" = pick ]; then  # DoubleArmPick, gpu preset: SAC (second robot locked) and Adv-SAC, then their evaluation
+  for algo in ${ALGOS:-sac adv-sac}; do
+    timeout $((TRAIN_LIMIT + 100)) python3 train.py --task DoubleArmPick --algo $algo --preset gpu \
+      --iterations ${PICK_ITERATIONS:-48} --out "runs/pick-$algo" --time-limit "$TRAIN_LIMIT" 2>&1 | log pick
+  done
+  [ "${EVAL:-1}" = 1 ] && timeout 150 python3 evaluate.py runs/pick-adv-sac runs/pick-sac --adversary-from runs/pick-adv-sac \
+    --episodes 100 --alphas 1.0 --out "$OUT/pick_table.json" 2>&1 | log pick
+  tar czf "$OUT/pick_runs.tgz" runs/pick-*/config.json runs/pick-*/metrics.jsonl runs/pick-*/policy_*.npz 2>/dev/null
 fi

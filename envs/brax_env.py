@@ -35,7 +35,8 @@ class BraxAdapter(_BraxEnv):
 
     def step(self, state: BraxState, action: jax.Array) -> BraxState:
         out = self._wrap(self.env.step(state.pipeline_state, action))
-        return out.replace(info=state.info)
+        # Keep metric keys that brax's wrappers added (EvalWrapper's "reward"): a scan needs the same tree.
+        return out.replace(info=state.info, metrics={**state.metrics, **out.metrics})
 
     @property
     def observation_size(self) -> int:

@@ -236,3 +236,10 @@ def test_brax_adapter_runs_under_brax_training_wrappers(fast):
     # brax's episode wrapper ends the episode at its limit as a truncation, and auto-resets.
     assert np.all(np.asarray(state.done) == 1) and np.all(np.asarray(state.info["truncation"]) == 1)
     np.testing.assert_allclose(np.asarray(state.obs[0]), np.asarray(fast.state0.obs), atol=1e-6)
+    # brax's EvalWrapper adds metric keys at reset; the adapter's step must keep them (a scan carry).
+    from brax.envs.wrappers.training import EvalWrapper
+
+    ev = EvalWrapper(brax_training.wrap(BraxAdapter(fast.env), episode_length=2, action_repeat=1))
+    s0 = jax.jit(ev.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
+    s1 = jax.jit(ev.step)(s0, actions)
+    assert set(s1.metrics) == set(s0.metrics) and "reward" in s1.metrics

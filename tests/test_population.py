@@ -32,3 +32,46 @@ def test_population_member_equals_single_run_with_same_key_and_alpha():
     # Members really differ: other alpha, other seed.
     assert not np.allclose(np.asarray(metrics["adv/return"][0]), np.asarray(metrics["adv/return"][1]))
     assert not np.allclose(np.asarray(metrics["adv/return"][0]), np.asarray(metrics["adv/return"][2]))
+
+
+def _npz(path):
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files if k != "header"}
+
+
+def test_population_cli_exports_members_equal_to_lone_runs_and_resumes_exactly(tmp_path):
+    import json
+
+    import train
+
+    common = ["--task", "PointReach", "--iterations", "4", "--quiet", "--seed", "1"]
+    pop_dir, part_dir, lone_dir = tmp_path / "pop", tmp_path / "part", tmp_path / "lone"
+    assert train.main(common + ["--alpha", "0.2,0.6", "--seeds", "2", "--out", str(pop_dir)]) == 0
+    cfg = json.loads((pop_dir / "config.json").read_text())
+    assert cfg["options"]["population"] == {"alphas": [0.2, 0.2, 0.6, 0.6], "seeds": [1, 2, 1, 2]}
+    members = sorted(p.name for p in (pop_dir / "members").iterdir())
+    assert members == ["a0.2-s1", "a0.2-s2", "a0.6-s1", "a0.6-s2"]
+    rows = [json.loads(line) for line in (pop_dir / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 4 * 4 and {(r["alpha"], r["seed"]) for r in rows} == {(0.2, 1), (0.2, 2), (0.6, 1), (0.6, 2)}
+
+    # A member's exported policies are the lone run's with the same alpha and seed.
+    assert train.main(common + ["--alpha", "0.6", "--out", str(lone_dir)]) == 0
+    for role in ("protagonist", "adversary"):
+        got, want = _npz(pop_dir / "members" / "a0.6-s1" / f"policy_{role}.npz"), _npz(lone_dir / f"policy_{role}.npz")
+        assert got.keys() == want.keys()
+        for k in got:
+            np.testing.assert_allclose(got[k], want[k], rtol=1e-4, atol=1e-5)
+    other = _npz(pop_dir / "members" / "a0.6-s2" / "policy_protagonist.npz")
+    assert not np.allclose(other["head_kernel"], _npz(lone_dir / "policy_protagonist.npz")["head_kernel"])
+
+    # Interrupted after one chunk and resumed: the same metrics as the uninterrupted population.
+    assert train.main(common + ["--alpha", "0.2,0.6", "--seeds", "2", "--out", str(part_dir), "--max-chunks", "1"]) == 0
+    assert train.main(["--resume", str(part_dir), "--quiet"]) == 0
+    resumed = [json.loads(line) for line in (part_dir / "metrics.jsonl").read_text().splitlines()]
+    assert len(resumed) == len(rows)
+    for a, b in zip(rows, resumed):
+        assert (a["member"], a["iteration"]) == (b["member"], b["iteration"])
+        np.testing.assert_allclose(a["pro/return"], b["pro/return"], rtol=1e-5)
+        np.testing.assert_allclose(a["adv/critic_loss"], b["adv/critic_loss"], rtol=1e-4)
+    # The population is fixed at resume.
+    assert train.main(["--resume", str(part_dir), "--alpha", "0.3"]) == 2
