@@ -193,6 +193,7 @@ class Rollout(NamedTuple):
     desired_goal: Any = None  # [T, B, goal_size]
     adv_obs: Any = None  # [T, B, adv_obs_size] the adversary's own observation (external mode), else None
     adv_next_obs: Any = None  # [T, B, adv_obs_size]
+    captured: Any = None  # [T + 1, B, ...] rollout(capture=f): f(state) of the reset state, then after each step
 
 
 def adversary_action_size(env, mode: str) -> int:
@@ -311,10 +312,13 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
         return sharding.constrain_train_state(ts, mesh)
 
     def rollout(pro_params, adv_params, obs_stats, alpha, key, source: str, deterministic: bool = False,
-                random_protagonist: bool = False, env_params=None, adversary_deterministic=None) -> Rollout:
+                random_protagonist: bool = False, env_params=None, adversary_deterministic=None,
+                capture=None) -> Rollout:
         """num_envs episodes from a synchronous reset; `source` and the flags are static.
 
-        `adversary_deterministic` defaults to `deterministic`.
+        `adversary_deterministic` defaults to `deterministic`. `capture` (static, e.g. for videos) is a function
+        of one env State returning a pytree; when given, `Rollout.captured` stacks it for the reset state and
+        after every step, [T + 1, B, ...].
         """
         adv_det = deterministic if adversary_deterministic is None else adversary_deterministic
         k_reset, k_steps = jax.random.split(key)
@@ -338,17 +342,20 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
             s = batch_split(jax.vmap(env.step)(s, disturbance.combine(mode, a_pro, a_adv, alpha)))
             extra = (s.achieved_goal, s.desired_goal) if goal_task else (None, None)
             extra += (adv_view(s),) if own_adv_obs else (None,)
+            extra += (jax.vmap(capture)(s),) if capture is not None else (None,)
             return s, (a_pro, a_adv, s.reward, s.obs, s.terminated, s.metrics, *extra)
 
         first_obs = states.obs
-        _, (a_pro, a_adv, reward, next_obs, terminated, metrics, achieved, desired, adv_next) = jax.lax.scan(
-            body, states, jax.random.split(k_steps, T)
-        )
+        _, (a_pro, a_adv, reward, next_obs, terminated, metrics, achieved, desired, adv_next, captured) = (
+            jax.lax.scan(body, states, jax.random.split(k_steps, T)))
+        if capture is not None:
+            captured = jax.tree.map(lambda first, rest: jnp.concatenate([first[None], rest], axis=0),
+                                    jax.vmap(capture)(states), captured)
         shift = lambda first, nxt: jnp.concatenate([first[None], nxt[:-1]], axis=0)  # noqa: E731
         obs = shift(first_obs, next_obs)
         adv_obs = shift(adv_view(states), adv_next) if own_adv_obs else None
         return Rollout(obs, a_pro, a_adv, reward, next_obs, terminated, metrics, achieved, desired, adv_obs,
-                       adv_next)
+                       adv_next, captured)
 
     def store_episodes(ts: TrainState, r: Rollout) -> TrainState:
         check_her_slots()
