@@ -202,6 +202,36 @@ def test_trained_adversary_hurts_more_than_noise_of_same_alpha(learned):
     assert adv < noise - 0.5, (clean, noise, adv, adv_greedy)
 
 
+def test_fresh_adversary_exploits_frozen_protagonist_beyond_noise(learned):
+    from advjax.exploit import ExploitBudget, exploitability, format_exploit_table, train_adversaries
+
+    cfg, ts, env = learned["sac"]
+    budget = ExploitBudget(iterations=30, num_envs=16, updates_per_rollout=24, batch_size=128, hidden=(32, 32))
+    pro = ts.pro.actor_params
+    _, xts, _ = train_adversaries(env, cfg, pro, [(0.5, 0), (0.5, 1)], budget)
+    # The protagonist stays frozen in every member; the two seeds' adversaries differ.
+    for leaf, frozen in zip(jax.tree.leaves(xts.pro.actor_params), jax.tree.leaves(pro)):
+        np.testing.assert_array_equal(np.asarray(leaf)[0], np.asarray(frozen))
+        np.testing.assert_array_equal(np.asarray(leaf)[1], np.asarray(frozen))
+    a0, a1 = (jax.tree.leaves(xts.adv.actor_params)[0][i] for i in (0, 1))
+    assert not np.allclose(np.asarray(a0), np.asarray(a1))
+
+    res = exploitability(env, cfg, pro, alphas=[0.0, 0.5], seeds=[0, 1], budget=budget, episodes=64)
+    zero, half = res["per_alpha"]
+    assert [m["alpha"] for m in res["members"]] == [0.0, 0.0, 0.5, 0.5]
+    assert zero["return"]["std"] < 1e-5  # alpha 0: the adversary cannot act, whatever it learned
+    assert zero["return"]["mean"] == pytest.approx(zero["random_return"], abs=1e-5)
+    # SAC reaches the origin (success ~1); a best-response push of amplitude 0.5 costs far more than noise.
+    assert half["random_return"] > zero["return"]["mean"] - 1.0
+    greedy = half["greedy_return"]
+    assert greedy["mean"] < half["random_return"] - 1.0, res["per_alpha"]
+    assert greedy["max"] < half["random_return"] - 0.5  # every seed, not only the mean
+    assert half["return"]["mean"] < half["random_return"] - 0.5, res["per_alpha"]
+    assert half["random_success_once"] > 0.9 and half["greedy_success_once"]["max"] < 0.7
+    table = format_exploit_table(res, "sac")
+    assert "alpha=0.5" in table and "| 2 |" in table
+
+
 # ---- command line ------------------------------------------------------------------------------------------
 def _error(capsys, argv, code):
     assert train_cli.main(argv) == code
