@@ -3,6 +3,7 @@
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh env     # raw env throughput (both tasks, both profiles), drift
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh train   # Adv-SAC (alpha 0.6) and SAC, gpu preset; Table I evaluation
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh pick    # DoubleArmPick SAC and Adv-SAC, gpu preset; their evaluation
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh perf    # SAC updates/s vs brax, brax SAC race, population of 8 vs 1
 # Environment: ALGOS (default "adv-sac sac"), TRAIN_LIMIT seconds per run (default 140), EVAL=0 skips evaluation.
 set -u -o pipefail
 OUT=${OUT:-results_gpu}
@@ -38,4 +39,12 @@ if [ "$1" = pick ]; then  # DoubleArmPick, gpu preset: SAC (second robot locked)
   [ "${EVAL:-1}" = 1 ] && timeout 150 python3 evaluate.py runs/pick-adv-sac runs/pick-sac --adversary-from runs/pick-adv-sac \
     --episodes 100 --alphas 1.0 --out "$OUT/pick_table.json" 2>&1 | log pick
   tar czf "$OUT/pick_runs.tgz" runs/pick-*/config.json runs/pick-*/metrics.jsonl runs/pick-*/policy_*.npz 2>/dev/null
+fi
+if [ "$1" = perf ]; then
+  timeout 110 python3 benchmarks/sac_updates.py --batch-sizes 256 1024 4096 16384 --updates 200 --repeats 3 \
+    --out "$OUT/sac_updates.json" 2>&1 | log perf
+  timeout 200 python3 benchmarks/brax_race.py --env-steps ${RACE_STEPS:-204800} --num-envs 512 --batch-size 4096 \
+    --brax-epochs 4 --out "$OUT/brax_race.json" 2>&1 | log perf
+  timeout 230 python3 benchmarks/population_scaling.py --preset gpu --iterations 4 --alphas 0.2,0.4,0.6,0.8 --seeds 2 \
+    --out "$OUT/population.json" 2>&1 | log perf
 fi
