@@ -48,6 +48,7 @@ class Policy:
     env_steps: int
     adversary: "Policy | None" = None  # the run's own adversary (Adv-SAC runs)
     can_sample: bool = True  # False for exports without a log-std head: use them deterministically
+    seed: int | None = None  # the training seed, where known
 
 
 def load(path: str) -> Policy:
@@ -69,7 +70,7 @@ def load(path: str) -> Policy:
             stats = NestedMeanStd(mean=pol.obs_mean, std=pol.obs_std)
         return Policy(path, m["task"], m["physics"], m["algo"], m["alpha"], m["disturbance_mode"],
                       tuple(k.shape[1] for k, _ in pol.hidden), actor_params_from_export(pol), stats,
-                      m.get("env_steps", -1), can_sample=pol.log_std_head is not None)
+                      m.get("env_steps", -1), can_sample=pol.log_std_head is not None, seed=m.get("seed"))
     if not os.path.isdir(path):
         raise UsageError(f"run directory {path} does not exist")
     import envs
@@ -84,10 +85,42 @@ def load(path: str) -> Policy:
     ts = checkpoint.Checkpoints(path, include_buffer=options.get("save_buffer", True)).restore(template)
     stats = NestedMeanStd(mean=ts.obs_stats.mean, std=ts.obs_stats.std) if cfg.normalize_obs else None
     common = (cfg.task, cfg.physics, cfg.algo, cfg.alpha, cfg.disturbance_mode)
-    pro = Policy(path, *common, cfg.protagonist.hidden, ts.pro.actor_params, stats, int(ts.env_steps))
+    pro = Policy(path, *common, cfg.protagonist.hidden, ts.pro.actor_params, stats, int(ts.env_steps),
+                 seed=cfg.seed)
     if cfg.algo == "adv-sac":
-        pro.adversary = Policy(path, *common, cfg.adversary.hidden, ts.adv.actor_params, stats, int(ts.env_steps))
+        pro.adversary = Policy(path, *common, cfg.adversary.hidden, ts.adv.actor_params, stats, int(ts.env_steps),
+                               seed=cfg.seed)
     return pro
+
+
+def load_all(path: str) -> list:
+    """The policies of `path`: one for a run directory or export, every member's for a population run (from
+    the members' exports, each protagonist with its own adversary)."""
+    from advjax import checkpoint
+    from advjax.population import member_name
+
+    if not (os.path.isdir(path) and os.path.isfile(os.path.join(path, "config.json"))):
+        return [load(path)]
+    try:
+        _, options = checkpoint.read_config(path)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    pop = options.get("population")
+    if not pop:
+        return [load(path)]
+    policies = []
+    for alpha, seed in zip(pop["alphas"], pop["seeds"]):
+        d = os.path.join(path, "members", member_name(alpha, seed))
+        pro_npz, adv_npz = (os.path.join(d, f"policy_{r}.npz") for r in ("protagonist", "adversary"))
+        if not os.path.isfile(pro_npz):
+            raise UsageError(f"population member {d} has no policy export yet; let the run finish a chunk "
+                             f"(or --resume {path})")
+        pro = load(pro_npz)
+        if os.path.isfile(adv_npz):
+            pro.adversary = load(adv_npz)
+        pro.seed = seed
+        policies.append(pro)
+    return policies
 
 
 def evaluation_config(pro: Policy, adv: Policy | None):
@@ -100,15 +133,16 @@ def evaluation_config(pro: Policy, adv: Policy | None):
                        adversary=SACConfig(hidden=adv.hidden if adv else pro.hidden))
 
 
-def write_figures(out_dir: str, sweeps: list, valves: list, mismatches: list) -> None:
+def write_figures(out_dir: str, sweeps: list, valves: list, mismatches: list, two_arms: list = ()) -> None:
     """sweep.json + fig4_alpha_sweep.png, valve_angle.json + fig5_valve_angle.png, mismatch.json +
-    mismatch.png (each when computed)."""
+    mismatch.png, two_arm.json + fig6_two_arm.png (each when computed)."""
     from advjax import plots
 
     for name, data, figure, png in (
         ("sweep", sweeps, plots.alpha_sweep_figure, "fig4_alpha_sweep.png"),
         ("valve_angle", valves, plots.valve_angle_figure, "fig5_valve_angle.png"),
         ("mismatch", mismatches, plots.mismatch_figure, "mismatch.png"),
+        ("two_arm", list(two_arms), plots.two_arm_figure, "fig6_two_arm.png"),
     ):
         if not data:
             continue
@@ -120,6 +154,137 @@ def write_figures(out_dir: str, sweeps: list, valves: list, mismatches: list) ->
             print(f"wrote {png}")
         except ImportError:
             print(f"note: matplotlib is not installed; {name}.json written without its figure", file=sys.stderr)
+
+
+TWO_ARM_TASK = "DoubleArmPick"  # Fig. 6: the second robot as trained adversary, random robot, locked robot
+TWO_ARM_ALPHA = 1.0
+TWO_ARM_NAMES = {"adversary": "trained adversary", "random": "random robot", "zero": "locked robot"}
+SIM2SIM_TASK = "DClawTurnFixed"
+VIDEO_FORMATS = ("gif", "mp4")
+
+
+def short_name(path: str) -> str:
+    """A short run name for labels: a run directory's name, or an export's directory name (plus the file's
+    stem unless it is policy_protagonist)."""
+    path = os.path.normpath(os.path.abspath(path))
+    if not path.endswith(".npz"):
+        return os.path.basename(path)
+    stem = os.path.splitext(os.path.basename(path))[0]
+    run = os.path.basename(os.path.dirname(path))
+    return run if stem == "policy_protagonist" else f"{run}-{stem}"
+
+
+def export_path(pol: Policy, role: str) -> str | None:
+    """The policy export of `pol`: its own .npz, or its run directory's policy_<role>.npz (None if absent)."""
+    if pol.source.endswith(".npz"):
+        return pol.source
+    path = os.path.join(pol.source, f"policy_{role}.npz")
+    return path if os.path.isfile(path) else None
+
+
+def write_videos(args, env, cfg, pro: Policy, adv_params, sources, adv_det: bool, used: set) -> list:
+    """--video: one video per evaluated source (zero once, at alpha 0) and episode of this policy."""
+    if getattr(env, "mj_model", None) is None:
+        print(f"note: {cfg.task} has no MuJoCo model to render; no video of {pro.source}", file=sys.stderr)
+        return []
+    from advjax import video
+
+    alpha = args.video_alpha if args.video_alpha is not None else (TWO_ARM_ALPHA if cfg.task == TWO_ARM_TASK
+                                                                   else 0.8)
+    conditions = ([("zero", 0.0)] if "zero" in sources else []) + [(s, alpha) for s in sources if s != "zero"]
+    label = base = f"{cfg.algo}_{short_name(pro.source)}"
+    n = 2
+    while label in used:  # the same run twice (e.g. a run directory and its export): keep both
+        label, n = f"{base}-{n}", n + 1
+    used.add(label)
+    width, height = args.video_size
+    return video.write_condition_videos(args.video, env, cfg, pro.actor_params, adv_params, pro.obs_mean_std,
+                                        conditions, episodes=args.video_episodes, label=label, seed=args.seed,
+                                        fmt=args.video_format, width=width, height=height,
+                                        adversary_deterministic=adv_det)
+
+
+def run_sim2sim(args, pro: Policy, adv: Policy | None, sources, alphas) -> dict | None:
+    """--sim2sim: the protagonist's export in MuJoCo C (--sim2sim-physics) and MJX (its training physics),
+    same disturbance and seed, per source and alpha. zero does not depend on alpha: run once, repeated."""
+    from advjax.sim2sim import compare
+
+    pro_npz = export_path(pro, "protagonist")
+    if pro_npz is None:
+        print(f"note: {pro.source} has no policy_protagonist.npz export; no sim-to-sim", file=sys.stderr)
+        return None
+    adv_npz = export_path(adv, "adversary") if adv is not None else None
+    out = {"physics": args.sim2sim_physics, "mjx_physics": pro.physics, "episodes": args.sim2sim_episodes,
+           "seed": args.seed, "policy": pro_npz, "adversary_policy": None, "alphas": [float(a) for a in alphas]}
+    metrics = ("success_once", "success_final", "mean_return")
+    for source in sources:
+        if source == "adversary":
+            if adv_npz is None or not adv.can_sample:
+                why = "no policy_adversary.npz export" if adv_npz is None else "its export has no log-std head"
+                print(f"note: sim-to-sim skips the adversary of {pro.source} ({why})", file=sys.stderr)
+                continue
+            if args.deterministic_adversary:
+                print("note: sim-to-sim samples the adversary (compare has no deterministic mode)", file=sys.stderr)
+            out["adversary_policy"] = adv_npz
+        c_source = {"zero": "none"}.get(source, source)
+        runs = [compare(pro_npz, c_source, a, args.sim2sim_episodes, adv_npz if source == "adversary" else None,
+                        seed=args.seed, physics=args.sim2sim_physics, mjx_physics=pro.physics)
+                for a in ([0.0] if source == "zero" else alphas)]
+        if source == "zero":
+            runs = runs * len(alphas)
+        out[source] = {m: {e: [r[m][e] for r in runs] for e in ("mujoco_c", "mjx")} for m in metrics}
+    return out
+
+
+def format_sim2sim(entry: dict, metric: str = "success_once") -> str:
+    """A Markdown table: per source and alpha, the MuJoCo C and MJX numbers side by side."""
+    alphas = entry["alphas"]
+    lines = [f"| MuJoCo C ({entry['physics']}) vs MJX ({entry['mjx_physics']}) {metric}, "
+             f"{entry['episodes']} episodes | " + " | ".join(f"alpha={a:g}" for a in alphas) + " |",
+             "|---|" + "---|" * len(alphas)]
+    fmt = (lambda v: f"{100 * v:.0f}%") if metric.startswith("success") else (lambda v: f"{v:.1f}")
+    for source in ("zero", "random", "adversary"):
+        if source in entry:
+            d = entry[source][metric]
+            lines.append(f"| {source} | " + " | ".join(f"C {fmt(c)} / MJX {fmt(m)}"
+                                                        for c, m in zip(d["mujoco_c"], d["mjx"])) + " |")
+    return "\n".join(lines)
+
+
+def two_arm_entry(res: dict, at_one) -> dict:
+    """Fig. 6's numbers of one DoubleArmPick policy: each source at alpha 1 (from the table when it has
+    alpha 1, else from `at_one()`, an evaluation at alpha 1 alone)."""
+    src = res if TWO_ARM_ALPHA in res["alphas"] else at_one()
+    i = src["alphas"].index(TWO_ARM_ALPHA)
+    out = {k: res[k] for k in ("run", "task", "algo", "adversary_from", "env_steps")}
+    out.update(alpha=TWO_ARM_ALPHA, episodes=0)
+    for source in TWO_ARM_NAMES:
+        if source in src:
+            out[source] = {k: (v[i] if isinstance(v, list) else v) for k, v in src[source].items()}
+            out["episodes"] = src[source]["episodes"]
+    return out
+
+
+def format_two_arm(entries: list) -> str:
+    """A Markdown table: one row per policy, one column per condition (success_once, success_final)."""
+    conds = [s for s in TWO_ARM_NAMES if any(s in e for e in entries)]
+    lines = [f"| DoubleArmPick at alpha {TWO_ARM_ALPHA:g}, success once / final | "
+             + " | ".join(TWO_ARM_NAMES[s] for s in conds) + " |", "|---|" + "---|" * len(conds)]
+    for e in entries:
+        cells = [f"{100 * e[s]['success_once']:.0f}% / {100 * e[s]['success_final']:.0f}%" if s in e else "-"
+                 for s in conds]
+        lines.append(f"| {e['algo']} {short_name(e['run'])} ({e['episodes']} episodes) | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--video-size must be WIDTHxHEIGHT, e.g. 320x240, got {text!r}") from None
+    if not (16 <= w <= 4096 and 16 <= h <= 4096):
+        raise UsageError(f"--video-size must be between 16x16 and 4096x4096, got {text!r}")
+    return w, h
 
 
 def main(argv=None):
@@ -148,7 +313,32 @@ def main(argv=None):
     p.add_argument("--mismatch-alpha", type=float, default=0.0, help="its amplitude (default 0)")
     p.add_argument("--out", default=None,
                    help="write the Table I results as JSON here (a .md table, sweep.json, valve_angle.json "
-                        "and PNG figures beside it)")
+                        "and PNG figures beside it; two_arm.json and fig6_two_arm.png for DoubleArmPick policies)")
+    p.add_argument("--video", default=None, metavar="DIR",
+                   help="also write rollout videos of each policy per evaluated source (zero at alpha 0, the others "
+                        "at --video-alpha) to DIR: <algo>_<run>_<source>_a<alpha>_ep<i>.<format>")
+    p.add_argument("--video-episodes", type=int, default=2, help="episodes per video condition (default 2)")
+    p.add_argument("--video-alpha", type=float, default=None,
+                   help="amplitude of the videos' disturbances (default 0.8; 1.0 for DoubleArmPick)")
+    p.add_argument("--video-format", default="gif", help="gif (Pillow) or mp4 (needs ffmpeg; default gif)")
+    p.add_argument("--video-size", default="320x240", help="video frame WIDTHxHEIGHT (default 320x240)")
+    p.add_argument("--sim2sim", action="store_true",
+                   help="DClawTurnFixed: also run each protagonist export in plain MuJoCo C next to MJX per source "
+                        "and alpha (a 'sim2sim' entry per policy in the JSON, a table in the .md)")
+    p.add_argument("--sim2sim-episodes", type=int, default=20, help="episodes per sim-to-sim condition (default 20)")
+    p.add_argument("--sim2sim-physics", default="faithful",
+                   help="physics profile of the MuJoCo C side (default faithful; MJX uses the policy's own)")
+    p.add_argument("--exploit", action="store_true",
+                   help="also train fresh adversaries from scratch against each frozen protagonist (--exploit-seeds "
+                        "per alpha, all vmapped) and report its success under them (exploitability)")
+    p.add_argument("--exploit-alphas", default=None, help="amplitudes of the fresh adversaries (default: the "
+                                                          "non-zero --alphas)")
+    p.add_argument("--exploit-seeds", type=int, default=3, help="fresh adversaries per alpha (default 3)")
+    p.add_argument("--exploit-iterations", type=int, default=8, help="adversary phases of each (default 8)")
+    p.add_argument("--exploit-envs", type=int, default=32, help="envs per adversary rollout (default 32)")
+    p.add_argument("--exploit-updates", type=int, default=64, help="adversary updates per rollout (default 64)")
+    p.add_argument("--exploit-batch", type=int, default=256, help="adversary batch size (default 256)")
+    p.add_argument("--exploit-hidden", default="256,256", help="adversary layer widths (default 256,256)")
     args = p.parse_args(argv)
     try:
         from advjax import disturbance
@@ -175,15 +365,53 @@ def main(argv=None):
             raise UsageError(f"--mismatch-alpha must be >= 0, got {args.mismatch_alpha}")
         if args.valve_alpha is not None and not (args.valve_alpha >= 0):
             raise UsageError(f"--valve-alpha must be >= 0, got {args.valve_alpha}")
+        if args.video_episodes < 1:
+            raise UsageError(f"--video-episodes must be >= 1, got {args.video_episodes}")
+        if args.video_alpha is not None and not (0 <= args.video_alpha < 100):
+            raise UsageError(f"--video-alpha must be >= 0, got {args.video_alpha}")
+        args.video_format = args.video_format.lstrip(".").lower()
+        if args.video_format not in VIDEO_FORMATS:
+            raise UsageError(f"unknown --video-format {args.video_format!r}; choose from {', '.join(VIDEO_FORMATS)}")
+        if args.video and args.video_format == "mp4":
+            import shutil
+
+            if shutil.which("ffmpeg") is None:
+                raise UsageError("--video-format mp4 needs an ffmpeg binary on PATH and none was found; use gif")
+        args.video_size = parse_size(args.video_size)
+        if args.sim2sim_episodes < 1:
+            raise UsageError(f"--sim2sim-episodes must be >= 1, got {args.sim2sim_episodes}")
+        from envs.dclaw import PROFILES as DCLAW_PROFILES
+
+        if args.sim2sim_physics not in DCLAW_PROFILES:
+            raise UsageError(f"--sim2sim-physics {args.sim2sim_physics!r} is not a physics profile; choose from "
+                             f"{', '.join(DCLAW_PROFILES)}")
+        exploit_budget = exploit_alphas = None
+        if args.exploit:
+            from advjax.exploit import ExploitBudget
+
+            if args.exploit_seeds < 1:
+                raise UsageError(f"--exploit-seeds must be >= 1, got {args.exploit_seeds}")
+            exploit_alphas = (parse_floats(args.exploit_alphas, "--exploit-alphas") if args.exploit_alphas
+                              else [a for a in alphas if a > 0])
+            if not exploit_alphas or any(not (0 <= a < 100) for a in exploit_alphas):
+                raise UsageError("--exploit needs amplitudes >= 0 (--exploit-alphas, or non-zero --alphas)")
+            try:
+                hidden = tuple(int(x) for x in args.exploit_hidden.split(","))
+                exploit_budget = ExploitBudget(iterations=args.exploit_iterations, num_envs=args.exploit_envs,
+                                               updates_per_rollout=args.exploit_updates,
+                                               batch_size=args.exploit_batch, hidden=hidden)
+            except ValueError as e:
+                raise UsageError(f"bad --exploit-* setting: {e}") from None
         import envs
 
         shared_adv = None
         if args.adversary_from:
             shared_adv = load(args.adversary_from)
             shared_adv = shared_adv.adversary or shared_adv
-        results, sweeps, valves, mismatches = [], [], [], []
-        for path in args.runs:
-            pro = load(path)
+        results, sweeps, valves, mismatches, two_arms, videos, labels = [], [], [], [], [], [], set()
+        policies = [pol for path in args.runs for pol in load_all(path)]
+        for pro in policies:
+            path = pro.source
             adv = shared_adv or pro.adversary
             if adv is not None and adv.task != pro.task:
                 raise UsageError(f"the adversary is a {adv.task} policy but {path} is {pro.task}")
@@ -203,7 +431,7 @@ def main(argv=None):
             res = evaluate_policies(ev, pro.actor_params, adv_params, pro.obs_mean_std, alphas, run_sources,
                                     args.seed)
             res.update(run=path, task=cfg.task, algo=cfg.algo, train_alpha=cfg.alpha, adversary_deterministic=adv_det,
-                       adversary_from=adv.source if adv else None, env_steps=pro.env_steps)
+                       adversary_from=adv.source if adv else None, env_steps=pro.env_steps, seed=pro.seed)
             results.append(res)
             extra = dict(run=path, algo=cfg.algo, adversary_from=res["adversary_from"])
             if sweep_alphas:
@@ -224,23 +452,74 @@ def main(argv=None):
                 valves.append({**extra, **evaluate_policies(ev, pro.actor_params, adv_params, pro.obs_mean_std,
                                                             [args.valve_alpha], run_sources, args.seed,
                                                             traces=True)})
+            names = TWO_ARM_NAMES if cfg.task == TWO_ARM_TASK else None
+            if cfg.task == TWO_ARM_TASK:
+                two_arms.append(two_arm_entry(res, lambda: evaluate_policies(
+                    ev, pro.actor_params, adv_params, pro.obs_mean_std, [TWO_ARM_ALPHA], run_sources, args.seed)))
+            if args.sim2sim:
+                if cfg.task == SIM2SIM_TASK:
+                    entry = run_sim2sim(args, pro, adv, run_sources, alphas)
+                    if entry is not None:
+                        res["sim2sim"] = entry
+                else:
+                    print(f"note: sim-to-sim covers {SIM2SIM_TASK} only; {path} is {cfg.task}", file=sys.stderr)
+            if args.exploit:
+                from advjax.exploit import exploitability, format_exploit_table
+
+                res["exploit"] = exploitability(env, cfg, pro.actor_params, exploit_alphas,
+                                                list(range(args.exploit_seeds)), exploit_budget,
+                                                episodes=args.episodes, eval_seed=args.seed, log=print)
+            if args.video:
+                written = write_videos(args, env, cfg, pro, adv_params, run_sources, adv_det, labels)
+                videos.extend(written)
+                for v in written:
+                    print(f"wrote {v}")
             trained = f"trained alpha {cfg.alpha}" if cfg.algo == "adv-sac" else "no disturbance in training"
+            if cfg.algo == "adv-sac" and cfg.disturbance_mode == "external":
+                trained = "trained against the second robot at alpha 1"
             print(f"## {path} ({cfg.algo}, {trained}, {pro.env_steps:,} env steps)")
-            print(format_table(res, "success_once"))
-            print(format_table(res, "return"))
+            print(format_table(res, "success_once", names))
+            print(format_table(res, "return", names))
+            if "sim2sim" in res:
+                print(format_sim2sim(res["sim2sim"]))
+            if "exploit" in res:
+                print(format_exploit_table(res["exploit"], cfg.algo))
+        from advjax.evaluation import aggregate_seeds, format_seed_table
+
+        seed_groups = aggregate_seeds(results)
+        for group in seed_groups:
+            print(f"## mean and spread over seeds {group['seeds']}")
+            print(format_seed_table(group, "success_once"))
+        if two_arms:
+            print(format_two_arm(two_arms))
         if args.out:
             os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
             with open(args.out, "w") as f:
                 json.dump(results, f, indent=1)
             with open(os.path.splitext(args.out)[0] + ".md", "w") as f:
                 for res in results:
-                    f.write(f"## {res['run']} ({res['algo']})\n\n{format_table(res)}\n\n")
+                    names = TWO_ARM_NAMES if res["task"] == TWO_ARM_TASK else None
+                    f.write(f"## {res['run']} ({res['algo']})\n\n{format_table(res, 'success_once', names)}\n\n")
+                    if "sim2sim" in res:
+                        f.write(f"{format_sim2sim(res['sim2sim'])}\n\n")
+                    if "exploit" in res:
+                        from advjax.exploit import format_exploit_table
+
+                        f.write(f"{format_exploit_table(res['exploit'], res['algo'])}\n\n")
+                for group in seed_groups:
+                    f.write(f"## {group['algo']} over seeds {group['seeds']}\n\n{format_seed_table(group)}\n\n"
+                            f"{format_seed_table(group, 'return')}\n\n")
+                if two_arms:
+                    f.write(f"## Two-arm pick (Fig. 6)\n\n{format_two_arm(two_arms)}\n\n")
+            if seed_groups:
+                with open(os.path.splitext(args.out)[0] + "_seeds.json", "w") as f:
+                    json.dump(seed_groups, f, indent=1)
             out_dir = os.path.dirname(os.path.abspath(args.out))
-            write_figures(out_dir, sweeps, valves, mismatches)
+            write_figures(out_dir, sweeps, valves, mismatches, two_arms)
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except ValueError as e:
+    except (ValueError, FloatingPointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     return 0

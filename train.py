@@ -161,6 +161,12 @@ def parse_alphas(text):
     return values
 
 
+def member_name(alpha, seed):
+    from advjax.population import member_name as name
+
+    return name(alpha, seed)
+
+
 def population_members(args, cfg):
     """[(alpha, seed)] of a population run, or None for a single run."""
     alphas = parse_alphas(args.alpha) or [cfg.alpha]
@@ -176,10 +182,6 @@ def population_members(args, cfg):
     if cfg.disturbance_mode == "external" and len(alphas) > 1:
         raise UsageError(f"{cfg.task} trains with the second robot at alpha 1; give --seeds N, not several alphas")
     return [(a, s) for a in alphas for s in seeds]
-
-
-def member_name(alpha: float, seed: int) -> str:
-    return f"a{alpha:g}-s{seed}"
 
 
 def resumed_config(args):

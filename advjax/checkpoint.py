@@ -117,7 +117,7 @@ def export_policies(run_dir: str, ts: TrainState, cfg: TrainConfig, env) -> list
     else:
         mean, std = np.zeros(env.observation_size, np.float32), np.ones(env.observation_size, np.float32)
     common = {"task": cfg.task, "physics": cfg.physics, "algo": cfg.algo, "alpha": cfg.alpha,
-              "disturbance_mode": cfg.disturbance_mode, "observation_size": env.observation_size,
+              "disturbance_mode": cfg.disturbance_mode, "observation_size": env.observation_size, "seed": cfg.seed,
               "iteration": int(ts.iteration), "env_steps": int(ts.env_steps)}
     paths = []
     roles = [("protagonist", ts.pro)] + ([("adversary", ts.adv)] if cfg.algo == "adv-sac" else [])

@@ -65,8 +65,9 @@ def evaluate_run_state(env, trainer, ts, cfg, episodes: int, alphas=TABLE_ALPHAS
     return {"task": cfg.task, "algo": cfg.algo, "train_alpha": cfg.alpha, **res}
 
 
-def format_table(results: dict, metric: str = "success_once") -> str:
-    """A Markdown table: one row per disturbance source, one column per alpha."""
+def format_table(results: dict, metric: str = "success_once", row_names: dict | None = None) -> str:
+    """A Markdown table: one row per disturbance source (named by `row_names` where given), one column per
+    alpha."""
     alphas = results["alphas"]
     lines = [f"| {results.get('algo', '')} {metric} | " + " | ".join(f"alpha={a:g}" for a in alphas) + " |",
              "|---|" + "---|" * len(alphas)]
@@ -74,7 +75,8 @@ def format_table(results: dict, metric: str = "success_once") -> str:
         if source in results and metric in results[source]:
             vals = results[source][metric]
             fmt = (lambda v: f"{100 * v:.0f}%") if metric.startswith("success") else (lambda v: f"{v:.1f}")
-            lines.append(f"| {source} | " + " | ".join(fmt(v) for v in vals) + " |")
+            name = (row_names or {}).get(source, source)
+            lines.append(f"| {name} | " + " | ".join(fmt(v) for v in vals) + " |")
     return "\n".join(lines)
 
 
@@ -128,3 +130,44 @@ def mismatch_grid(evaluator, env, pro_params, adv_params, obs_stats, alpha, sour
         out["joint"] = {"fields": [a, b], **{k: np.asarray(v).mean(axis=1).reshape(n, n).tolist()
                                                for k, v in res.items()}}
     return out
+
+
+def aggregate_seeds(results: list, metrics=("success_once", "return")) -> list:
+    """Mean and spread over training seeds: results of the same task, algo and training alpha (e.g. the
+    members of a population run) grouped, and per source and alpha the mean, std, min and max of each metric
+    over the group's policies. Only groups of two or more policies are returned."""
+    groups = {}
+    for res in results:
+        groups.setdefault((res.get("task"), res.get("algo"), res.get("train_alpha")), []).append(res)
+    out = []
+    for (task, algo, alpha), members in groups.items():
+        if len(members) < 2 or any(m["alphas"] != members[0]["alphas"] for m in members):
+            continue
+        entry = {"task": task, "algo": algo, "train_alpha": alpha, "alphas": members[0]["alphas"],
+                 "seeds": [m.get("seed") for m in members], "runs": [m.get("run") for m in members]}
+        for source in ("zero", "random", "adversary"):
+            if not all(source in m for m in members):
+                continue
+            entry[source] = {}
+            for metric in metrics:
+                v = np.asarray([m[source][metric] for m in members], np.float64)  # [policies, alphas]
+                entry[source][metric] = {"mean": v.mean(0).tolist(), "std": v.std(0).tolist(),
+                                         "min": v.min(0).tolist(), "max": v.max(0).tolist()}
+        out.append(entry)
+    return out
+
+
+def format_seed_table(entry: dict, metric: str = "success_once") -> str:
+    """Markdown: mean +- std [min, max] over the group's seeds, one row per source."""
+    pct = metric.startswith("success")
+    f = (lambda v: f"{100 * v:.0f}") if pct else (lambda v: f"{v:.1f}")  # noqa: E731
+    head = (f"| {entry['algo']} (train alpha {entry['train_alpha']:g}) {metric}, {len(entry['seeds'])} seeds | "
+            + " | ".join(f"alpha={a:g}" for a in entry["alphas"]) + " |")
+    lines = [head, "|---|" + "---|" * len(entry["alphas"])]
+    for source in ("zero", "random", "adversary"):
+        if source in entry:
+            s = entry[source][metric]
+            cells = [f"{f(m)}{'%' if pct else ''} +- {f(sd)} [{f(lo)}, {f(hi)}]"
+                     for m, sd, lo, hi in zip(s["mean"], s["std"], s["min"], s["max"])]
+            lines.append(f"| {source} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

@@ -111,3 +111,35 @@ def mismatch_figure(results: list[dict], path: str, metric: str = "success_once"
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+TWO_ARM_CONDITIONS = (("adversary", "trained adversary"), ("random", "random robot"), ("zero", "locked robot"))
+
+
+def two_arm_figure(results: list[dict], path: str, metric: str = "success_once") -> None:
+    """Fig. 6: DoubleArmPick success per policy (Adv-SAC protagonist, SAC) with the second robot driven by the
+    trained adversary, acting uniformly at random, and locked; grouped bars, one group per condition.
+
+    `results` are two_arm.json's entries: run, algo, alpha, episodes and per source {metric: value}."""
+    plt = _pyplot()
+    conds = [(s, name) for s, name in TWO_ARM_CONDITIONS if any(s in r for r in results)]
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    width = 0.8 / max(len(results), 1)
+    for i, res in enumerate(results):
+        xs = [j + (i - (len(results) - 1) / 2) * width for j in range(len(conds))]
+        ys = [100 * res[s][metric] if s in res else float("nan") for s, _ in conds]
+        bars = ax.bar(xs, ys, width, label=_label(res))
+        for b, y in zip(bars, ys):
+            if y == y:
+                ax.text(b.get_x() + b.get_width() / 2, y + 1, f"{y:.0f}%", ha="center", va="bottom", fontsize=8)
+    ax.set_xticks(range(len(conds)), [name for _, name in conds])
+    ax.set_ylim(0, 105)
+    ax.set_ylabel(f"{metric} (%)")
+    episodes = sorted({r["episodes"] for r in results})
+    ax.set_title(f"DoubleArmPick, second robot at alpha {results[0]['alpha']:g} "
+                 f"({'/'.join(str(e) for e in episodes)} episodes per bar)")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -24,6 +24,11 @@ class Population(NamedTuple):
     train_chunk: Any  # TrainState[N] -> (TrainState[N], metrics [N, iterations_per_chunk])
 
 
+def member_name(alpha: float, seed: int) -> str:
+    """A member's directory name under a population run's `members/`."""
+    return f"a{alpha:g}-s{seed}"
+
+
 def member_keys(seeds) -> jax.Array:
     """The same keys a single run with `--seed s` starts from, one per member."""
     return jnp.stack([jax.random.key(int(s)) for s in seeds])

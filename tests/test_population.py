@@ -75,3 +75,38 @@ def test_population_cli_exports_members_equal_to_lone_runs_and_resumes_exactly(t
         np.testing.assert_allclose(a["adv/critic_loss"], b["adv/critic_loss"], rtol=1e-4)
     # The population is fixed at resume.
     assert train.main(["--resume", str(part_dir), "--alpha", "0.3"]) == 2
+
+
+def test_evaluate_population_run_members_seed_spread_and_exploitability(tmp_path, capsys):
+    import json
+
+    import evaluate
+    import train
+
+    run = tmp_path / "pop"
+    assert train.main(["--task", "PointReach", "--alpha", "0.5", "--seeds", "2", "--iterations", "2", "--quiet",
+                       "--out", str(run)]) == 0
+    out = tmp_path / "eval" / "t.json"
+    assert evaluate.main([str(run), "--episodes", "16", "--alphas", "0,0.5", "--out", str(out), "--exploit",
+                          "--exploit-iterations", "2", "--exploit-envs", "8", "--exploit-updates", "8",
+                          "--exploit-batch", "64", "--exploit-seeds", "2", "--exploit-hidden", "16,16"]) == 0
+    results = json.loads(out.read_text())
+    assert [r["seed"] for r in results] == [0, 1]
+    assert [r["run"].split("/")[-2] for r in results] == ["a0.5-s0", "a0.5-s1"]
+    # Each member is attacked by its own co-trained adversary: the two members' results differ.
+    assert results[0]["adversary"]["return"] != results[1]["adversary"]["return"]
+    (group,) = json.loads((tmp_path / "eval" / "t_seeds.json").read_text())
+    assert group["seeds"] == [0, 1] and group["train_alpha"] == 0.5
+    for source in ("zero", "random", "adversary"):
+        per_member = np.asarray([r[source]["return"] for r in results])
+        np.testing.assert_allclose(group[source]["return"]["mean"], per_member.mean(0), rtol=1e-6)
+        np.testing.assert_allclose(group[source]["return"]["std"], per_member.std(0), rtol=1e-6, atol=1e-9)
+    for r in results:
+        (row,) = r["exploit"]["per_alpha"]
+        assert row["alpha"] == 0.5 and row["seeds"] == [0, 1] and len(r["exploit"]["members"]) == 2
+        assert 0.0 <= row["success_once"]["min"] <= row["success_once"]["max"] <= 1.0
+    assert "over seeds [0, 1]" in (tmp_path / "eval" / "t.md").read_text()
+    capsys.readouterr()
+    assert evaluate.main([str(run), "--exploit", "--exploit-seeds", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --exploit-seeds") and "\n" not in err
