@@ -475,7 +475,8 @@ def main(argv=None):
                 res = evaluate_run_state(env, trainer, member_ts, member_config(cfg, alpha, seed),
                                          episodes=args.eval_episodes)
                 results.append({**res, "seed": seed})
-                print(f"## {member_name(alpha, seed)}" if members else "")
+                if members:
+                    print(f"## {member_name(alpha, seed)}")
                 print(format_table(res))
             with open(os.path.join(run_dir, "eval.json"), "w") as f:
                 json.dump(results if members else results[0], f, indent=1)
