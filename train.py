@@ -161,12 +161,6 @@ def parse_alphas(text):
     return values
 
 
-def member_name(alpha, seed):
-    from advjax.population import member_name as name
-
-    return name(alpha, seed)
-
-
 def population_members(args, cfg):
     """[(alpha, seed)] of a population run, or None for a single run."""
     alphas = parse_alphas(args.alpha) or [cfg.alpha]
@@ -250,6 +244,13 @@ def first_non_finite(ts, metrics):
     return None
 
 
+def first(x) -> int:
+    """A counter of a run (iteration, env steps) as an int: the first member's, equal over a population."""
+    import numpy as np
+
+    return int(np.asarray(x).reshape(-1)[0])
+
+
 def make_device_mesh(devices=None):
     """A data mesh over the first `devices` devices (default all), or None for a single device."""
     import jax
@@ -295,6 +296,7 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
 
     import envs
     from advjax import checkpoint
+    from advjax.population import member, member_name
     from advjax.sharding import shard_train_state
     from advjax.training import budget, make_trainer
 
@@ -322,13 +324,10 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
         from advjax.population import make_population, member_keys
 
         pop = make_population(trainer)
-        alphas = np.asarray([a for a, _ in members], np.float32)
-        if cfg.algo == "sac" or cfg.disturbance_mode == "external":
-            alphas = np.full(len(members), 0.0 if cfg.algo == "sac" else 1.0, np.float32)  # as trainer.init sets
+        alphas = np.asarray([cfg.training_alpha(a) for a, _ in members], np.float32)
         keys = member_keys([s for _, s in members])
         init, warmup, train_chunk = (lambda _: pop.init(keys, alphas)), pop.warmup, pop.train_chunk
     ts = jax.jit(init)(jax.random.key(cfg.seed))  # with a mesh, already laid out over it
-    first = lambda x: int(np.asarray(x).reshape(-1)[0])  # noqa: E731 - a counter (equal over members)
     if resume:
         ts = shard_train_state(ckpts.restore(ts), mesh)
         log(f"resumed {run_dir} at iteration {first(ts.iteration)} ({first(ts.env_steps)} env steps)")
@@ -373,7 +372,7 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
             rate = (first(ts.env_steps) - steps_before) * n_members / secs
             per_member = [metrics] if not members else [jax.tree.map(lambda x: x[i], metrics) for i in range(n_members)]
             for i, m in enumerate(per_member):
-                bad = first_non_finite(ts if not members else population_member(ts, i), m)
+                bad = first_non_finite(ts if not members else member(ts, i, buffer=False), m)
                 if bad:
                     agent, what, j = bad
                     it = int(m["iteration"][max(j, 0)])
@@ -409,15 +408,10 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
     return ts, history, env, trainer
 
 
-def population_member(ts, i):
-    from advjax.population import member
-
-    return member(ts, i)
-
-
 def export_all(run_dir, ts, cfg, env, members=None):
     """The run's policy exports; a population's under run_dir/members/<a..-s..>/ with their own config."""
     from advjax import checkpoint
+    from advjax.population import member, member_name
 
     if not members:
         return checkpoint.export_policies(run_dir, ts, cfg, env)
@@ -425,7 +419,7 @@ def export_all(run_dir, ts, cfg, env, members=None):
     for i, (alpha, seed) in enumerate(members):
         d = os.path.join(run_dir, "members", member_name(alpha, seed))
         os.makedirs(d, exist_ok=True)
-        paths += checkpoint.export_policies(d, population_member(ts, i), member_config(cfg, alpha, seed), env)
+        paths += checkpoint.export_policies(d, member(ts, i, buffer=False), member_config(cfg, alpha, seed), env)
     return paths
 
 
@@ -460,18 +454,17 @@ def main(argv=None):
         ts, history, env, trainer = train(cfg, run_dir, resume=bool(args.resume), save_buffer=save_buffer,
                                           max_chunks=args.max_chunks, quiet=args.quiet,
                                           time_limit=args.time_limit, devices=args.devices, members=members)
-        import numpy as np
-
-        it, steps = (int(np.asarray(x).reshape(-1)[0]) for x in (ts.iteration, ts.env_steps))
+        it, steps = first(ts.iteration), first(ts.env_steps)
         who = f" for each of {len(members)} members" if members else ""
         print(f"trained to iteration {it} ({steps:,} env steps{who}) in "
               f"{time.perf_counter() - t0:.1f} s; checkpoints and policies in {run_dir}")
         if args.eval_episodes:
             from advjax.evaluation import evaluate_run_state, format_table
+            from advjax.population import member, member_name
 
             results = []
             for i, (alpha, seed) in enumerate(members or [(cfg.alpha, cfg.seed)]):
-                member_ts = population_member(ts, i) if members else ts
+                member_ts = member(ts, i, buffer=False) if members else ts
                 res = evaluate_run_state(env, trainer, member_ts, member_config(cfg, alpha, seed),
                                          episodes=args.eval_episodes)
                 results.append({**res, "seed": seed})

@@ -42,6 +42,7 @@ def make_population(trainer) -> Population:
     return Population(init=init, warmup=jax.vmap(trainer.warmup), train_chunk=jax.vmap(trainer.train_chunk))
 
 
-def member(ts, i: int):
-    """Member i of a population state, as a single run's state."""
-    return jax.tree.map(lambda x: x[i], ts)
+def member(ts, i: int, buffer: bool = True):
+    """Member i of a population state, as a single run's state. `buffer=False` leaves the replay buffer out
+    (None): exports, checks and evaluations never read it, and slicing it copies a whole member's buffer."""
+    return jax.tree.map(lambda x: x[i], ts if buffer else ts.replace(buffer=None))

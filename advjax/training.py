@@ -129,6 +129,15 @@ class TrainConfig:
         """Where the adversary's action comes from during training."""
         return "adversary" if self.algo == "adv-sac" else "zero"
 
+    def training_alpha(self, alpha: float | None = None) -> float:
+        """The amplitude training runs at, for `alpha` (default self.alpha): as given for Adv-SAC's internal
+        disturbance, 1 in external mode (the second robot is not scaled in training), 0 for normal SAC."""
+        if self.disturbance_mode == "external":
+            return 1.0
+        if self.algo != "adv-sac":
+            return 0.0
+        return self.alpha if alpha is None else alpha
+
     def adversary_sac(self) -> SACConfig:
         objective = "max" if self.adversary_objective == "consistent" else "min_literal"
         return dataclasses.replace(self.adversary, objective=objective)
@@ -292,17 +301,13 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
 
     def init(key: jax.Array) -> TrainState:
         k_pro, k_adv, key = jax.random.split(key, 3)
-        if mode == "external":
-            alpha = 1.0  # the second robot is not scaled in training
-        else:
-            alpha = cfg.alpha if cfg.algo == "adv-sac" else 0.0
         zero = jnp.zeros((), jnp.int32)
         ts = TrainState(
             pro=pro.init(k_pro),
             adv=adv.init(k_adv),
             buffer=init_buffer(),
             obs_stats=running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32"))),
-            alpha=jnp.asarray(alpha, jnp.float32),
+            alpha=jnp.asarray(cfg.training_alpha(), jnp.float32),
             key=key,
             iteration=zero,
             env_steps=zero,
