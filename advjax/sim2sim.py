@@ -9,14 +9,13 @@ float32) and the physics profile (C defaults to `faithful`, ROBEL's settings; MJ
 Everything task-side is reused, not re-implemented: the observation, metrics, reward and disturbance are the
 NumPy mirrors in `advjax.deploy.task`, the action mapping is `envs.dclaw.action_to_ctrl(..., xp=np)` (as in
 the deploy loop), and the compiled model, its physics profile (timestep, solver, cone, condim, already
-written into `env.mj_model`) and the substep count come from `envs.make("DClawTurnFixed", physics=...)`.
+written into `env.mj_model`), the substep count, the C model with the task parameters (`env.c_model()`) and
+the reset state (`env.c_reset_data`) come from `envs.make("DClawTurnFixed", physics=...)`.
 
     python -c "from advjax.sim2sim import compare; print(compare('run/policy_protagonist.npz', 'random', 0.6, 20))"
 """
 
 from __future__ import annotations
-
-import copy
 
 import mujoco
 import numpy as np
@@ -36,33 +35,6 @@ def _env(physics: str, episode_length: int | None, task_overrides: dict | None =
     return envs.make(TASK, **overrides)
 
 
-def c_model(env) -> mujoco.MjModel:
-    """A copy of `env.mj_model` (profile already applied) with the env's default task parameters written in,
-    as `DClawTurnFixed.model_with(env.default_params())` writes them into the MJX model."""
-    m = copy.deepcopy(env.mj_model)
-    c, vb = env.config, env.valve_body
-    m.dof_damping[env.valve_dof] = c.valve_damping
-    m.pair_friction[:, :2] = c.friction
-    m.actuator_gainprm[:, 0] = c.actuator_kp
-    m.actuator_biasprm[:, 1] = -c.actuator_kp
-    m.body_mass[vb] *= c.valve_mass_scale
-    m.body_inertia[vb] *= c.valve_mass_scale
-    return m
-
-
-def reset_data(env, m: mujoco.MjModel) -> mujoco.MjData:
-    """The env's deterministic reset state in C: the reset pose at rest, valve at 0, ctrl at the reset pose.
-
-    qpos/ctrl are rounded through float32 as `env.reset` stores them, so the start state is the same bits.
-    """
-    d = mujoco.MjData(m)
-    d.qpos[:] = np.asarray(env._qpos0, np.float32)
-    d.qvel[:] = 0.0
-    d.ctrl[:] = np.asarray(env._qpos0[env.claw_qpos], np.float32)
-    mujoco.mj_forward(m, d)
-    return d
-
-
 def mujoco_c_episodes(policy, disturbance: task.Disturbance, episodes: int, physics: str = "faithful",
                       episode_length: int | None = None, n_substeps: int | None = None,
                       trajectories: bool = False, task_overrides: dict | None = None) -> dict:
@@ -79,13 +51,13 @@ def mujoco_c_episodes(policy, disturbance: task.Disturbance, episodes: int, phys
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     env = _env(physics, episode_length, task_overrides)
-    m = c_model(env)
+    m = env.c_model()
     n_sub = env.profile.n_substeps if n_substeps is None else int(n_substeps)
     target, threshold = env.config.target_angle, env.config.success_threshold
     cq, cd, vq = env.claw_qpos, env.claw_dof, env.valve_qpos
     success_once, success_final, returns, valves, claws, rewards = [], [], [], [], [], []
     for _ in range(episodes):
-        d = reset_data(env, m)
+        d = env.c_reset_data(m)
         last = np.zeros(env.action_size)
         ok, ret = False, 0.0
         valve, claw, rew, mt = [float(d.qpos[vq])], [d.qpos[cq].copy()], [], None

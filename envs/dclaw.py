@@ -8,12 +8,14 @@ reset. The model (`assets/dclaw_turn.xml`) uses primitive geoms and 12 explicit 
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from flax import struct
 from mujoco import mjx
@@ -136,6 +138,31 @@ class DClawTurnFixed:
             body_mass=m.body_mass.at[vb].multiply(params.valve_mass_scale),
             body_inertia=m.body_inertia.at[vb].multiply(params.valve_mass_scale),
         )
+
+    def c_model(self) -> mujoco.MjModel:
+        """A copy of `mj_model` (profile applied) with the config's task parameters written in as
+        `model_with(default_params())` writes them into the MJX model, for MuJoCo C (advjax.sim2sim)."""
+        m = copy.deepcopy(self.mj_model)
+        c, vb = self.config, self.valve_body
+        m.dof_damping[self.valve_dof] = c.valve_damping
+        m.pair_friction[:, :2] = c.friction
+        m.actuator_gainprm[:, 0] = c.actuator_kp
+        m.actuator_biasprm[:, 1] = -c.actuator_kp
+        m.body_mass[vb] *= c.valve_mass_scale
+        m.body_inertia[vb] *= c.valve_mass_scale
+        return m
+
+    def c_reset_data(self, m: mujoco.MjModel) -> mujoco.MjData:
+        """`reset`'s state in MuJoCo C on `m`: claw at RESET_POSE at rest, valve at 0, ctrl at RESET_POSE.
+
+        qpos/ctrl are rounded through float32 as `reset` stores them, so the start state is the same bits.
+        """
+        d = mujoco.MjData(m)
+        d.qpos[:] = np.asarray(self._qpos0, np.float32)
+        d.qvel[:] = 0.0
+        d.ctrl[:] = np.asarray(RESET_POSE, np.float32)
+        mujoco.mj_forward(m, d)
+        return d
 
     # ---- the env protocol -------------------------------------------------------------------------------
     def reset(self, key: jax.Array, params: DClawParams | None = None) -> State:

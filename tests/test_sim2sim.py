@@ -126,7 +126,7 @@ def _traj_error(c, ref):
 # ---- tests ------------------------------------------------------------------------------------------------
 def test_reset_state_and_observation_equal_env_reset(setup):
     env, s0 = setup["env"], setup["state0"]
-    d = sim2sim.reset_data(env, sim2sim.c_model(env))
+    d = env.c_reset_data(env.c_model())
     np.testing.assert_array_equal(d.qpos.astype(np.float32), np.asarray(s0.data.qpos))
     np.testing.assert_array_equal(d.qvel, 0.0)
     np.testing.assert_array_equal(np.asarray(s0.data.qvel), 0.0)
@@ -138,14 +138,14 @@ def test_reset_state_and_observation_equal_env_reset(setup):
 
 def test_c_model_carries_profile_and_env_params(setup):
     env = setup["env"]
-    m, mx = sim2sim.c_model(env), env.model_with(env.default_params())
+    m, mx = env.c_model(), env.model_with(env.default_params())
     assert m.opt.timestep == env.profile.timestep and m.opt.iterations == env.profile.iterations
     assert (m.pair_dim == env.profile.condim).all()
     for field in ("dof_damping", "pair_friction", "actuator_gainprm", "actuator_biasprm", "body_mass", "body_inertia"):
         np.testing.assert_allclose(getattr(m, field), np.asarray(getattr(mx, field)), rtol=1e-6, err_msg=field)
     # a changed task parameter reaches the C model (and env.mj_model itself is not modified)
     shifted = envs.make("DClawTurnFixed", physics=PHYSICS, friction=0.5, valve_damping=0.3)
-    ms = sim2sim.c_model(shifted)
+    ms = shifted.c_model()
     assert ms.pair_friction[0, 0] == 0.5 and ms.dof_damping[shifted.valve_dof] == pytest.approx(0.3)
     assert shifted.mj_model.pair_friction[0, 0] == pytest.approx(0.2)
 
