@@ -65,6 +65,24 @@ def evaluate_run_state(env, trainer, ts, cfg, episodes: int, alphas=TABLE_ALPHAS
     return {"task": cfg.task, "algo": cfg.algo, "train_alpha": cfg.alpha, **res}
 
 
+def cell_format(metric: str):
+    """How a table cell shows `metric`: success rates as whole percent, everything else with one decimal."""
+    return (lambda v: f"{100 * v:.0f}%") if metric.startswith("success") else (lambda v: f"{v:.1f}")
+
+
+def spread(values, axis=None) -> dict:
+    """mean, std, min and max of `values` (over `axis`; all of them by default), as floats or lists."""
+    v = np.asarray(values, np.float64)
+    return {stat: getattr(np, stat)(v, axis=axis).tolist() for stat in ("mean", "std", "min", "max")}
+
+
+def format_spread(mean, std, lo, hi, percent: bool = True) -> str:
+    """`mean +- std [min, max]`, rates in whole percent."""
+    if percent:
+        return f"{100 * mean:.0f}% +- {100 * std:.0f} [{100 * lo:.0f}, {100 * hi:.0f}]"
+    return f"{mean:.1f} +- {std:.1f} [{lo:.1f}, {hi:.1f}]"
+
+
 def format_table(results: dict, metric: str = "success_once", row_names: dict | None = None) -> str:
     """A Markdown table: one row per disturbance source (named by `row_names` where given), one column per
     alpha."""
@@ -74,7 +92,7 @@ def format_table(results: dict, metric: str = "success_once", row_names: dict | 
     for source in ("zero", "random", "adversary"):
         if source in results and metric in results[source]:
             vals = results[source][metric]
-            fmt = (lambda v: f"{100 * v:.0f}%") if metric.startswith("success") else (lambda v: f"{v:.1f}")
+            fmt = cell_format(metric)
             name = (row_names or {}).get(source, source)
             lines.append(f"| {name} | " + " | ".join(fmt(v) for v in vals) + " |")
     return "\n".join(lines)
@@ -150,24 +168,20 @@ def aggregate_seeds(results: list, metrics=("success_once", "return")) -> list:
                 continue
             entry[source] = {}
             for metric in metrics:
-                v = np.asarray([m[source][metric] for m in members], np.float64)  # [policies, alphas]
-                entry[source][metric] = {"mean": v.mean(0).tolist(), "std": v.std(0).tolist(),
-                                         "min": v.min(0).tolist(), "max": v.max(0).tolist()}
+                entry[source][metric] = spread([m[source][metric] for m in members], axis=0)  # per alpha
         out.append(entry)
     return out
 
 
 def format_seed_table(entry: dict, metric: str = "success_once") -> str:
     """Markdown: mean +- std [min, max] over the group's seeds, one row per source."""
-    pct = metric.startswith("success")
-    f = (lambda v: f"{100 * v:.0f}") if pct else (lambda v: f"{v:.1f}")  # noqa: E731
     head = (f"| {entry['algo']} (train alpha {entry['train_alpha']:g}) {metric}, {len(entry['seeds'])} seeds | "
             + " | ".join(f"alpha={a:g}" for a in entry["alphas"]) + " |")
     lines = [head, "|---|" + "---|" * len(entry["alphas"])]
     for source in ("zero", "random", "adversary"):
         if source in entry:
             s = entry[source][metric]
-            cells = [f"{f(m)}{'%' if pct else ''} +- {f(sd)} [{f(lo)}, {f(hi)}]"
-                     for m, sd, lo, hi in zip(s["mean"], s["std"], s["min"], s["max"])]
+            cells = [format_spread(*cell, percent=metric.startswith("success"))
+                     for cell in zip(s["mean"], s["std"], s["min"], s["max"])]
             lines.append(f"| {source} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
