@@ -242,7 +242,9 @@ def format_sim2sim(entry: dict, metric: str = "success_once") -> str:
     lines = [f"| MuJoCo C ({entry['physics']}) vs MJX ({entry['mjx_physics']}) {metric}, "
              f"{entry['episodes']} episodes | " + " | ".join(f"alpha={a:g}" for a in alphas) + " |",
              "|---|" + "---|" * len(alphas)]
-    fmt = (lambda v: f"{100 * v:.0f}%") if metric.startswith("success") else (lambda v: f"{v:.1f}")
+    from advjax.evaluation import cell_format
+
+    fmt = cell_format(metric)
     for source in ("zero", "random", "adversary"):
         if source in entry:
             d = entry[source][metric]
@@ -409,6 +411,7 @@ def main(argv=None):
             shared_adv = load(args.adversary_from)
             shared_adv = shared_adv.adversary or shared_adv
         results, sweeps, valves, mismatches, two_arms, videos, labels = [], [], [], [], [], [], set()
+        made_envs, evaluators = {}, {}  # shared by policies of one evaluation config (population members)
         policies = [pol for path in args.runs for pol in load_all(path)]
         for pro in policies:
             path = pro.source
@@ -421,12 +424,19 @@ def main(argv=None):
                       file=sys.stderr)
                 run_sources.remove("adversary")
             cfg = evaluation_config(pro, adv)
-            env = envs.make(cfg.task, **({"physics": cfg.physics} if cfg.task != "PointReach" else {}))
+            if (cfg.task, cfg.physics) not in made_envs:
+                made_envs[cfg.task, cfg.physics] = envs.make(
+                    cfg.task, **({"physics": cfg.physics} if cfg.task != "PointReach" else {}))
+            env = made_envs[cfg.task, cfg.physics]
             adv_det = args.deterministic_adversary or (adv is not None and not adv.can_sample)
             if adv is not None and not adv.can_sample and not args.deterministic_adversary:
                 print(f"note: {adv.source} has no log-std head; its adversary acts deterministically",
                       file=sys.stderr)
-            ev = make_evaluator(env, cfg, args.episodes, adversary_deterministic=adv_det)
+            # alpha is the evaluator's argument, not part of it: members trained at other alphas share it
+            ev_key = (dataclasses.replace(cfg, alpha=0.0), adv_det)
+            if ev_key not in evaluators:
+                evaluators[ev_key] = make_evaluator(env, cfg, args.episodes, adversary_deterministic=adv_det)
+            ev = evaluators[ev_key]
             adv_params = adv.actor_params if adv else pro.actor_params
             res = evaluate_policies(ev, pro.actor_params, adv_params, pro.obs_mean_std, alphas, run_sources,
                                     args.seed)
