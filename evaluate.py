@@ -83,13 +83,13 @@ def load(path: str) -> Policy:
     env = envs.make(cfg.task, **({"physics": cfg.physics} if cfg.task != "PointReach" else {}))
     template = jax.jit(make_trainer(env, cfg).init)(jax.random.key(cfg.seed))
     ts = checkpoint.Checkpoints(path, include_buffer=options.get("save_buffer", True)).restore(template)
-    stats = NestedMeanStd(mean=ts.obs_stats.mean, std=ts.obs_stats.std) if cfg.normalize_obs else None
+    stats = lambda s: NestedMeanStd(mean=s.mean, std=s.std) if cfg.normalize_obs else None  # noqa: E731
     common = (cfg.task, cfg.physics, cfg.algo, cfg.alpha, cfg.disturbance_mode)
-    pro = Policy(path, *common, cfg.protagonist.hidden, ts.pro.actor_params, stats, int(ts.env_steps),
-                 seed=cfg.seed)
+    pro = Policy(path, *common, cfg.protagonist.hidden, ts.pro.actor_params, stats(ts.obs_stats.pro),
+                 int(ts.env_steps), seed=cfg.seed)
     if cfg.algo == "adv-sac":
-        pro.adversary = Policy(path, *common, cfg.adversary.hidden, ts.adv.actor_params, stats, int(ts.env_steps),
-                               seed=cfg.seed)
+        pro.adversary = Policy(path, *common, cfg.adversary.hidden, ts.adv.actor_params, stats(ts.obs_stats.adv),
+                               int(ts.env_steps), seed=cfg.seed)
     return pro
 
 
@@ -123,12 +123,26 @@ def load_all(path: str) -> list:
     return policies
 
 
+def pair_stats(pro: Policy, adv: Policy | None):
+    """The evaluator's ObsStats for `pro` against `adv` (None when neither normalises its observations)."""
+    from advjax.training import ObsStats
+
+    pro_s = pro.obs_mean_std
+    adv_s = adv.obs_mean_std if adv is not None else pro_s  # without an adversary the slot is unused
+    if pro_s is None and adv_s is None:
+        return None
+    if pro_s is None or adv_s is None:
+        raise UsageError(f"{pro.source} and its adversary {adv.source} differ in observation normalisation (one "
+                         "was trained with normalize_obs, the other not); pair policies trained alike")
+    return ObsStats(pro=pro_s, adv=adv_s)
+
+
 def evaluation_config(pro: Policy, adv: Policy | None):
     from advjax.sac import SACConfig
     from advjax.training import TrainConfig
 
     return TrainConfig(task=pro.task, physics=pro.physics, algo=pro.algo, alpha=pro.train_alpha,
-                       disturbance_mode=pro.disturbance_mode, normalize_obs=pro.obs_mean_std is not None,
+                       disturbance_mode=pro.disturbance_mode, normalize_obs=pair_stats(pro, adv) is not None,
                        protagonist=SACConfig(hidden=pro.hidden),
                        adversary=SACConfig(hidden=adv.hidden if adv else pro.hidden))
 
@@ -182,7 +196,7 @@ def export_path(pol: Policy, role: str) -> str | None:
     return path if os.path.isfile(path) else None
 
 
-def write_videos(args, env, cfg, pro: Policy, adv_params, sources, adv_det: bool, used: set) -> list:
+def write_videos(args, env, cfg, pro: Policy, adv_params, stats, sources, adv_det: bool, used: set) -> list:
     """--video: one video per evaluated source (zero once, at alpha 0) and episode of this policy."""
     if getattr(env, "mj_model", None) is None:
         print(f"note: {cfg.task} has no MuJoCo model to render; no video of {pro.source}", file=sys.stderr)
@@ -198,7 +212,7 @@ def write_videos(args, env, cfg, pro: Policy, adv_params, sources, adv_det: bool
         label, n = f"{base}-{n}", n + 1
     used.add(label)
     width, height = args.video_size
-    return video.write_condition_videos(args.video, env, cfg, pro.actor_params, adv_params, pro.obs_mean_std,
+    return video.write_condition_videos(args.video, env, cfg, pro.actor_params, adv_params, stats,
                                         conditions, episodes=args.video_episodes, label=label, seed=args.seed,
                                         fmt=args.video_format, width=width, height=height,
                                         adversary_deterministic=adv_det)
@@ -438,7 +452,8 @@ def main(argv=None):
                 evaluators[ev_key] = make_evaluator(env, cfg, args.episodes, adversary_deterministic=adv_det)
             ev = evaluators[ev_key]
             adv_params = adv.actor_params if adv else pro.actor_params
-            res = evaluate_policies(ev, pro.actor_params, adv_params, pro.obs_mean_std, alphas, run_sources,
+            stats = pair_stats(pro, adv)
+            res = evaluate_policies(ev, pro.actor_params, adv_params, stats, alphas, run_sources,
                                     args.seed)
             res.update(run=path, task=cfg.task, algo=cfg.algo, train_alpha=cfg.alpha, adversary_deterministic=adv_det,
                        adversary_from=adv.source if adv else None, env_steps=pro.env_steps, seed=pro.seed)
@@ -446,7 +461,7 @@ def main(argv=None):
             extra = dict(run=path, algo=cfg.algo, adversary_from=res["adversary_from"])
             if sweep_alphas:
                 sweep_sources = [x for x in run_sources if x != "zero"]
-                sweeps.append({**extra, **evaluate_policies(ev, pro.actor_params, adv_params, pro.obs_mean_std,
+                sweeps.append({**extra, **evaluate_policies(ev, pro.actor_params, adv_params, stats,
                                                             sweep_alphas, sweep_sources, args.seed)})
             if args.mismatch:
                 from advjax.evaluation import make_mismatch_evaluator, mismatch_grid
@@ -456,16 +471,16 @@ def main(argv=None):
                     raise UsageError(f"--mismatch-source adversary needs an adversary for {path}")
                 mev = make_mismatch_evaluator(env, cfg, args.episodes, adversary_deterministic=adv_det)
                 mismatches.append({**extra, **mismatch_grid(mev, env, pro.actor_params, adv_params,
-                                                            pro.obs_mean_std, args.mismatch_alpha, source,
+                                                            stats, args.mismatch_alpha, source,
                                                             seed=args.seed)})
             if args.valve_alpha is not None:
-                valves.append({**extra, **evaluate_policies(ev, pro.actor_params, adv_params, pro.obs_mean_std,
+                valves.append({**extra, **evaluate_policies(ev, pro.actor_params, adv_params, stats,
                                                             [args.valve_alpha], run_sources, args.seed,
                                                             traces=True)})
             names = TWO_ARM_NAMES if cfg.task == TWO_ARM_TASK else None
             if cfg.task == TWO_ARM_TASK:
                 two_arms.append(two_arm_entry(res, lambda: evaluate_policies(
-                    ev, pro.actor_params, adv_params, pro.obs_mean_std, [TWO_ARM_ALPHA], run_sources, args.seed)))
+                    ev, pro.actor_params, adv_params, stats, [TWO_ARM_ALPHA], run_sources, args.seed)))
             if args.sim2sim:
                 if cfg.task == SIM2SIM_TASK:
                     entry = run_sim2sim(args, pro, adv, run_sources, alphas)
@@ -480,7 +495,7 @@ def main(argv=None):
                                                 list(range(args.exploit_seeds)), exploit_budget,
                                                 episodes=args.episodes, eval_seed=args.seed, log=print)
             if args.video:
-                written = write_videos(args, env, cfg, pro, adv_params, run_sources, adv_det, labels)
+                written = write_videos(args, env, cfg, pro, adv_params, stats, run_sources, adv_det, labels)
                 videos.extend(written)
                 for v in written:
                     print(f"wrote {v}")

@@ -49,10 +49,13 @@ TASK_PRESETS = {
     "DoubleArmPick": {
         "tiny": dict(num_envs=8, iterations=2, iterations_per_chunk=2, updates_per_rollout=16,
                      buffer_capacity=8 * 50 * 8, sac=dict(hidden=(64, 64), critic_hidden=(64, 64))),
-        # The paper's code: batch 512, lr 1e-4, polyak 0.95, 3 x 512 nets, gamma 0.98, HER k = 4; here
-        # adapted to 1024 parallel envs with a large batch and a faster learning rate.
-        "gpu": dict(num_envs=1024, buffer_capacity=1_000_000, her_k=4,
-                    sac=dict(batch_size=4096, gamma=0.98, tau=0.05, actor_lr=1e-3, critic_lr=1e-3)),
+        # The paper's code: batch 512, lr 1e-4, polyak 0.95, 3 x 512 nets, gamma 0.98, HER k = 4, normalised
+        # observations. Here 1024 parallel envs, each rollout followed by 2048 updates of batch 2048 (each
+        # stored transition is sampled about 80 times, as in DDPG+HER's parallel runs), 96 iterations (4.9M
+        # env steps per agent), lr 1e-3 as RL-Zoo's TQC+HER.
+        "gpu": dict(num_envs=1024, iterations=96, iterations_per_chunk=8, updates_per_rollout=2048,
+                    buffer_capacity=1_000_000, her_k=4, normalize_obs=True,
+                    sac=dict(batch_size=2048, gamma=0.98, tau=0.05, actor_lr=1e-3, critic_lr=1e-3)),
     },
 }
 
@@ -90,6 +93,8 @@ def parse_args(argv):
                    help="alternating (Algorithm 1) or simultaneous (both agents update after every rollout); "
                         "default simultaneous for DoubleArmPick, alternating otherwise")
     p.add_argument("--her-k", type=int, default=None, help="HER future goals per original (goal tasks; default 4)")
+    p.add_argument("--normalize-obs", default=None, action=argparse.BooleanOptionalAction,
+                   help="normalise each agent's observations with running statistics (default: the preset's)")
     p.add_argument("--no-save-buffer", action="store_true",
                    help="leave the replay buffer out of checkpoints (smaller; resume is then not exact)")
     p.add_argument("--max-chunks", type=int, default=None,
@@ -130,7 +135,7 @@ def build_config(args):
                  num_envs=args.num_envs, updates_per_rollout=args.updates_per_rollout,
                  buffer_capacity=args.buffer_capacity, physics=args.physics,
                  adversary_objective=args.adversary_objective, n_step=args.n_step, schedule=args.schedule,
-                 her_k=args.her_k)
+                 her_k=args.her_k, normalize_obs=args.normalize_obs)
     fields = {**preset, **{k: v for k, v in flags.items() if v is not None}}
     if args.iterations is not None and fields["iterations"] % fields["iterations_per_chunk"]:
         fields["iterations_per_chunk"] = math.gcd(fields["iterations"], fields["iterations_per_chunk"])
@@ -210,7 +215,7 @@ def resumed_config(args):
 
 
 _CONFIG_FLAGS = ("task", "algo", "alpha", "seed", "num_envs", "updates_per_rollout", "buffer_capacity",
-                 "physics", "adversary_objective", "n_step", "schedule", "her_k")
+                 "physics", "adversary_objective", "n_step", "schedule", "her_k", "normalize_obs")
 
 
 def format_line(m: dict, steps_per_s: float, episode_length: int) -> str:

@@ -21,7 +21,7 @@ from flax import serialization
 
 from advjax.policy import export_policy
 from advjax.sac import SACConfig
-from advjax.training import TrainConfig, TrainState
+from advjax.training import NORM_CLIP, NORM_STD_MIN, TrainConfig, TrainState
 
 # Fields a resumed run may change; every other field must match the checkpoint's config.
 RESUMABLE_CHANGES = ("iterations",)
@@ -111,18 +111,24 @@ class Checkpoints:
 
 
 def export_policies(run_dir: str, ts: TrainState, cfg: TrainConfig, env) -> list[str]:
-    """Writes the protagonist's (and, for Adv-SAC, the adversary's) deterministic policy."""
-    if cfg.normalize_obs:
-        mean, std = np.asarray(ts.obs_stats.mean), np.asarray(ts.obs_stats.std)
-    else:
-        mean, std = np.zeros(env.observation_size, np.float32), np.ones(env.observation_size, np.float32)
+    """Writes the protagonist's (and, for Adv-SAC, the adversary's) deterministic policy, each with its own
+    observation normaliser (identity when training did not normalise)."""
     common = {"task": cfg.task, "physics": cfg.physics, "algo": cfg.algo, "alpha": cfg.alpha,
-              "disturbance_mode": cfg.disturbance_mode, "observation_size": env.observation_size, "seed": cfg.seed,
+              "disturbance_mode": cfg.disturbance_mode, "seed": cfg.seed,
               "iteration": int(ts.iteration), "env_steps": int(ts.env_steps)}
     paths = []
-    roles = [("protagonist", ts.pro)] + ([("adversary", ts.adv)] if cfg.algo == "adv-sac" else [])
-    for role, agent in roles:
+    roles = [("protagonist", ts.pro, ts.obs_stats.pro)]
+    if cfg.algo == "adv-sac":
+        roles.append(("adversary", ts.adv, ts.obs_stats.adv))
+    for role, agent, stats in roles:
+        size = int(np.shape(stats.mean)[-1])
+        if cfg.normalize_obs:
+            mean, std = np.asarray(stats.mean), np.maximum(np.asarray(stats.std), NORM_STD_MIN)
+            extra = {"obs_clip": NORM_CLIP}
+        else:
+            mean, std, extra = np.zeros(size, np.float32), np.ones(size, np.float32), {}
         path = os.path.join(run_dir, f"policy_{role}.npz")
-        export_policy(path, jax.device_get(agent.actor_params), mean, std, {**common, "role": role})
+        export_policy(path, jax.device_get(agent.actor_params), mean, std,
+                      {**common, "observation_size": size, "role": role, **extra})
         paths.append(path)
     return paths

@@ -5,8 +5,8 @@
     action = policy(obs)            # deterministic tanh(mean), NumPy in, NumPy out
 
 Evaluation in plain MuJoCo and deployment on hardware use this file; it holds the actor's hidden layers, its
-mean head, the observation normaliser (identity when training did not normalise) and a `meta` dict (task,
-role, sizes, the training config's hash).
+mean head, the observation normaliser (identity when training did not normalise; `meta["obs_clip"]` bounds
+the normalised input when it did) and a `meta` dict (task, role, sizes, the training config's hash).
 """
 
 from __future__ import annotations
@@ -49,12 +49,15 @@ class NumpyPolicy:
     def __init__(self, header: dict, arrays: dict):
         self.meta = header
         self.obs_mean, self.obs_std = arrays["obs_mean"], arrays["obs_std"]
+        self.obs_clip = header.get("obs_clip")  # None: no clipping of the normalised input
         self.hidden = [(arrays[f"hidden{i}_kernel"], arrays[f"hidden{i}_bias"]) for i in range(header["n_hidden"])]
         self.head = (arrays["head_kernel"], arrays["head_bias"])
         self.log_std_head = (arrays["logstd_kernel"], arrays["logstd_bias"]) if "logstd_kernel" in arrays else None
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         x = (np.asarray(obs, np.float32) - self.obs_mean) / self.obs_std
+        if self.obs_clip is not None:
+            x = np.clip(x, -self.obs_clip, self.obs_clip)
         for k, b in self.hidden:
             x = np.maximum(x @ k + b, 0.0)
         return np.tanh(x @ self.head[0] + self.head[1])

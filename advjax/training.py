@@ -76,7 +76,7 @@ class TrainConfig:
     warmup_rollouts: int = 1  # rollouts of uniform random actions (both agents) before learning
     buffer_capacity: int = 65_536  # transitions in the replay buffer (both agents' actions per row)
     n_step: int = 1  # n-step returns (1: plain one-step targets)
-    normalize_obs: bool = False  # normalise observations with brax's running statistics
+    normalize_obs: bool = False  # normalise each agent's observations with running statistics (ObsStats)
     schedule: str = "alternating"  # "alternating" (Algorithm 1) or "simultaneous" (both update every rollout)
     her_k: int = 4  # HER "future" relabelled goals per original for goal-conditioned tasks (0: no relabelling)
     seed: int = 0  # PRNG seed of the whole run
@@ -172,6 +172,36 @@ class Stored:
     next_obs: jax.Array  # [obs_size] float32
 
 
+# The observation normaliser: (obs - running mean) / running std, the std floored at NORM_STD_MIN and the
+# result clipped to +-NORM_CLIP (HER's normaliser: without the floor, a feature that barely moves, such as a
+# locked robot's gripper, would be blown up to noise). Applied only when `TrainConfig.normalize_obs` is set.
+NORM_STD_MIN = 1e-2
+NORM_CLIP = 5.0
+
+
+@struct.dataclass
+class ObsStats:
+    """Each agent's observation statistics (running_statistics states, or anything with `mean` and `std`).
+
+    The adversary keeps its own: in external mode it sees the scene from the second robot's side, and in
+    evaluation the two agents may come from different runs.
+    """
+
+    pro: Any  # statistics of the protagonist's input (goal included for goal-conditioned tasks)
+    adv: Any  # statistics of the adversary's input
+
+
+def normalize_obs(obs: jax.Array, stats) -> jax.Array:
+    """The normaliser of `TrainConfig.normalize_obs` for one agent's `stats` (see NORM_STD_MIN)."""
+    std = jnp.maximum(stats.std, NORM_STD_MIN)
+    return jnp.clip((obs - stats.mean) / std, -NORM_CLIP, NORM_CLIP)
+
+
+def identity_stats(size: int):
+    """Statistics (mean 0, std 1) for an agent that was trained without normalisation."""
+    return running_statistics.NestedMeanStd(mean=jnp.zeros(size, jnp.float32), std=jnp.ones(size, jnp.float32))
+
+
 @struct.dataclass
 class TrainState:
     """The complete state of a run: restoring it continues the run exactly."""
@@ -179,7 +209,7 @@ class TrainState:
     pro: AgentState  # protagonist
     adv: AgentState  # adversary
     buffer: Any  # shared replay: replay.ReplayState of Stored rows, or her.EpisodeBuffer for goal tasks
-    obs_stats: running_statistics.RunningStatisticsState  # observation normaliser (if enabled)
+    obs_stats: ObsStats  # each agent's observation normaliser (updated only if normalize_obs)
     alpha: jax.Array  # [] float32 disturbance amplitude (traced: sweeps and schedules never recompile)
     key: jax.Array  # PRNG key
     iteration: jax.Array  # [] int32 completed iterations
@@ -245,8 +275,6 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
     goal_task = is_goal_task(env)
     if goal_task and cfg.n_step > 1:
         raise ValueError(f"n_step {cfg.n_step} is not supported with HER (goal-conditioned {cfg.task}); use 1")
-    if goal_task and cfg.normalize_obs:
-        raise ValueError(f"normalize_obs is not supported with HER (goal-conditioned {cfg.task})")
     if sharding.is_sharded(mesh):
         sharding.check_divisible("num_envs", cfg.num_envs, mesh)
         if goal_task:
@@ -296,8 +324,16 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
                                adv_obs=adv_bare, adv_next_obs=adv_bare)
         return her.init_episode_buffer(example, check_her_slots(), T)
 
-    def normalize(obs, stats):
-        return running_statistics.normalize(obs, stats) if cfg.normalize_obs else obs
+    def normalize(obs, stats: ObsStats, who: str):
+        """`who`'s ("pro" or "adv") normalised input; `stats` is unused (may be None) without normalisation."""
+        return normalize_obs(obs, getattr(stats, who)) if cfg.normalize_obs else obs
+
+    def update_stats(stats: ObsStats, pro_obs, adv_obs) -> ObsStats:
+        """Both agents' statistics after a rollout's observations ([T, B, size] each)."""
+        if not cfg.normalize_obs:
+            return stats
+        up = lambda st, x: running_statistics.update(st, x, std_min_value=NORM_STD_MIN)  # noqa: E731
+        return ObsStats(pro=up(stats.pro, pro_obs), adv=up(stats.adv, adv_obs))
 
     def init(key: jax.Array) -> TrainState:
         k_pro, k_adv, key = jax.random.split(key, 3)
@@ -306,7 +342,9 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
             pro=pro.init(k_pro),
             adv=adv.init(k_adv),
             buffer=init_buffer(),
-            obs_stats=running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32"))),
+            obs_stats=ObsStats(
+                pro=running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32"))),
+                adv=running_statistics.init_state(specs.Array((adv_obs_size,), jnp.dtype("float32")))),
             alpha=jnp.asarray(cfg.training_alpha(), jnp.float32),
             key=key,
             iteration=zero,
@@ -334,13 +372,13 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
 
         def body(s, k):
             k_pro, k_adv = jax.random.split(k)
-            obs = normalize(s.obs, obs_stats)
+            obs = normalize(s.obs, obs_stats, "pro")
             if random_protagonist:
                 a_pro = jax.random.uniform(k_pro, (B, pro_size), minval=-1.0, maxval=1.0)
             else:
                 a_pro = pro.act(pro_params, obs, k_pro, deterministic)
             if source == "adversary":
-                learned = adv.act(adv_params, normalize(adv_view(s), obs_stats), k_adv, adv_det)
+                learned = adv.act(adv_params, normalize(adv_view(s), obs_stats, "adv"), k_adv, adv_det)
             else:
                 learned = None
             a_adv = disturbance.adversary_action(source, learned, (B, adv_size), k_adv)
@@ -369,7 +407,9 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
                              desired_goal=r.desired_goal, a_pro=r.a_pro, a_adv=r.a_adv, adv_obs=bare(r.adv_obs),
                              adv_next_obs=bare(r.adv_next_obs))
         episodes = batch_split(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), steps))  # [B, T, ...]
-        ts = ts.replace(buffer=her.insert_episodes(ts.buffer, episodes), env_steps=ts.env_steps + T * B)
+        stats = update_stats(ts.obs_stats, r.obs, r.adv_obs if own_adv_obs else r.obs)
+        ts = ts.replace(buffer=her.insert_episodes(ts.buffer, episodes), obs_stats=stats,
+                        env_steps=ts.env_steps + T * B)
         return sharding.constrain_train_state(ts, mesh)
 
     def store(ts: TrainState, r: Rollout) -> TrainState:
@@ -380,8 +420,8 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
         rows = Stored(obs=n.obs, a_pro=n.action, a_adv=r.a_adv, reward=n.reward, discount=n.discount,
                       next_obs=n.next_obs)
         rows = batch_split(jax.tree.map(lambda x: x.reshape(T * B, *x.shape[2:]), rows))
-        stats = running_statistics.update(ts.obs_stats, r.obs) if cfg.normalize_obs else ts.obs_stats
-        ts = ts.replace(buffer=replay.insert(ts.buffer, rows), obs_stats=stats, env_steps=ts.env_steps + T * B)
+        ts = ts.replace(buffer=replay.insert(ts.buffer, rows), obs_stats=update_stats(ts.obs_stats, r.obs, r.obs),
+                        env_steps=ts.env_steps + T * B)
         return sharding.constrain_train_state(ts, mesh)  # buffer rows stay split, the rest replicated
 
     def batch_for(row: Stored, learner: str, obs_stats) -> Transition:
@@ -391,8 +431,8 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
             action = row.a_adv
             # Consistent: SAC on -r. Literal: the critic keeps the protagonist's reward r.
             reward = -row.reward if cfg.adversary_objective == "consistent" else row.reward
-        return Transition(obs=normalize(row.obs, obs_stats), action=action, reward=reward,
-                          discount=row.discount, next_obs=normalize(row.next_obs, obs_stats))
+        return Transition(obs=normalize(row.obs, obs_stats, learner), action=action, reward=reward,
+                          discount=row.discount, next_obs=normalize(row.next_obs, obs_stats, learner))
 
     def learn(ts: TrainState, learner: str, key: jax.Array):
         agent, sac = (ts.pro, pro) if learner == "pro" else (ts.adv, adv)
@@ -406,7 +446,8 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
             batch = her.sample(ts.buffer, k, batch_size, relabel_prob, env.compute_reward, gamma, learner)
             if learner == "adv" and cfg.adversary_objective == "literal":  # the critic keeps r
                 batch = batch.replace(reward=-batch.reward)
-            return batch
+            return batch.replace(obs=normalize(batch.obs, ts.obs_stats, learner),
+                                 next_obs=normalize(batch.next_obs, ts.obs_stats, learner))
 
         def body(a, k):
             k_sample, k_update = jax.random.split(k)

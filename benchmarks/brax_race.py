@@ -90,6 +90,7 @@ sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
 import envs  # noqa: E402
 import train as advjax_train  # noqa: E402
 from envs.brax_env import BraxAdapter  # noqa: E402
+from advjax.training import normalize_obs  # noqa: E402
 
 GPU_PRESET = advjax_train.PRESETS["gpu"]
 
@@ -161,9 +162,7 @@ def run_advjax(args, env, gups: int, buffer_rows: int):
     def policy(params, obs, key, deterministic):
         actor_params, stats = params
         if cfg.normalize_obs:
-            from brax.training.acme import running_statistics
-
-            obs = running_statistics.normalize(obs, stats)
+            obs = normalize_obs(obs, stats)
         return actor.act(actor_params, obs, key, deterministic)
 
     row = {
@@ -179,7 +178,7 @@ def run_advjax(args, env, gups: int, buffer_rows: int):
                    "layer_norm": cfg.protagonist.layer_norm, "tau": cfg.protagonist.tau,
                    "buffer_capacity": cfg.buffer_capacity, "normalize_obs": cfg.normalize_obs},
     }
-    return row, policy, (ts.pro.actor_params, ts.obs_stats)
+    return row, policy, (ts.pro.actor_params, ts.obs_stats.pro)
 
 
 # ---- brax ------------------------------------------------------------------------------------------------

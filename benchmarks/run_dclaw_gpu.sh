@@ -4,7 +4,11 @@
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh train   # Adv-SAC (alpha 0.6) and SAC, gpu preset; Table I evaluation
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh pick    # DoubleArmPick SAC and Adv-SAC, gpu preset; their evaluation
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh perf    # SAC updates/s vs brax, brax SAC race, population of 8 vs 1
-# Environment: ALGOS (default "adv-sac sac"), TRAIN_LIMIT seconds per run (default 140), EVAL=0 skips evaluation.
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh pop     # D'Claw populations of SEEDS seeds (Adv-SAC alpha 0.6; SAC)
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh popeval # Table I over the populations' seeds; exploitability
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh warp    # raw env throughput, MJX's Warp backend next to JAX's
+# Environment: ALGOS (default "adv-sac sac"), TRAIN_LIMIT seconds per run (default 140), EVAL=0 skips evaluation,
+# SEEDS (default 3), PICK_ITERATIONS (default: the preset's).
 set -u -o pipefail
 OUT=${OUT:-results_gpu}
 mkdir -p "$OUT"
@@ -34,11 +38,37 @@ fi
 if [ "$1" = pick ]; then  # DoubleArmPick, gpu preset: SAC (second robot locked) and Adv-SAC, then their evaluation
   for algo in ${ALGOS:-sac adv-sac}; do
     timeout $((TRAIN_LIMIT + 100)) python3 train.py --task DoubleArmPick --algo $algo --preset gpu \
-      --iterations ${PICK_ITERATIONS:-48} --out "runs/pick-$algo" --time-limit "$TRAIN_LIMIT" 2>&1 | log pick
+      ${PICK_ITERATIONS:+--iterations $PICK_ITERATIONS} --out "runs/pick-$algo" --time-limit "$TRAIN_LIMIT" 2>&1 | log pick
+    tar czf "$OUT/pick_runs.tgz" runs/pick-*/config.json runs/pick-*/metrics.jsonl runs/pick-*/policy_*.npz 2>/dev/null
   done
   [ "${EVAL:-1}" = 1 ] && timeout 150 python3 evaluate.py runs/pick-adv-sac runs/pick-sac --adversary-from runs/pick-adv-sac \
     --episodes 100 --alphas 1.0 --out "$OUT/pick_table.json" 2>&1 | log pick
   tar czf "$OUT/pick_runs.tgz" runs/pick-*/config.json runs/pick-*/metrics.jsonl runs/pick-*/policy_*.npz 2>/dev/null
+fi
+if [ "$1" = pop ]; then  # one vmapped program per method, SEEDS members each
+  for algo in ${ALGOS:-adv-sac sac}; do
+    timeout $((TRAIN_LIMIT + 120)) python3 train.py --task DClawTurnFixed --algo $algo --alpha 0.6 --seeds ${SEEDS:-3} \
+      --preset gpu --out "runs/pop-$algo" --time-limit "$TRAIN_LIMIT" 2>&1 | log pop
+    tar czf "$OUT/pop_runs.tgz" runs/pop-*/config.json runs/pop-*/metrics.jsonl runs/pop-*/members 2>/dev/null
+  done
+fi
+if [ "$1" = popeval ]; then  # every member against the first Adv-SAC member's adversary, as Table I; then exploit
+  ADV=$(ls -d runs/pop-adv-sac/members/*-s0 | head -1)/policy_adversary.npz
+  timeout 200 python3 evaluate.py runs/pop-adv-sac runs/pop-sac --adversary-from "$ADV" --episodes 100 \
+    --alphas 0,0.5,0.8,1.0 --out "$OUT/table1_seeds.json" 2>&1 | log popeval
+  timeout ${EXPLOIT_LIMIT:-240} python3 evaluate.py runs/pop-adv-sac/members/*/policy_protagonist.npz \
+    runs/pop-sac/members/*/policy_protagonist.npz --sources random --alphas 0.5,0.8 --episodes 100 --exploit \
+    --exploit-seeds 3 --exploit-iterations ${EXPLOIT_ITERATIONS:-8} --exploit-envs 256 --exploit-updates 256 \
+    --exploit-batch 1024 --out "$OUT/exploit_seeds.json" 2>&1 | log popeval
+fi
+if [ "$1" = warp ]; then  # the same env, both MJX backends, same batches, one card
+  python3 -c "import warp, mujoco_warp; print('warp', warp.__version__)" 2>&1 | log warp
+  for impl in jax warp; do
+    timeout 150 python3 benchmarks/env_throughput.py --task DoubleArmPick --profiles fast --impl $impl \
+      --batch-sizes 1024 8192 --steps 10 --max-seconds 20 --out "$OUT/warp_double_arm_$impl.json" 2>&1 | log warp
+    timeout 120 python3 benchmarks/env_throughput.py --profiles fast --impl $impl --batch-sizes 1024 8192 32768 \
+      --steps 10 --max-seconds 20 --out "$OUT/warp_dclaw_$impl.json" 2>&1 | log warp
+  done
 fi
 if [ "$1" = perf ]; then
   timeout 110 python3 benchmarks/sac_updates.py --batch-sizes 256 1024 4096 16384 --updates 200 --repeats 3 \

@@ -1,6 +1,7 @@
 """DoubleArmPick in training: external second robot, simultaneous schedule, HER episode buffer.
 
-One tiny Adv-SAC run and one normal-SAC run are shared by every test (MJX compiles slowly on CPU).
+One tiny Adv-SAC run (observations normalised) and one normal-SAC run (raw observations) are shared by every
+test (MJX compiles slowly on CPU).
 """
 
 import dataclasses
@@ -34,10 +35,11 @@ def runs(tmp_path_factory):
     d = tmp_path_factory.mktemp("arm")
     out = {}
     for algo in ("adv-sac", "sac"):
-        cfg = arm_config(algo=algo)
+        cfg = arm_config(algo=algo, normalize_obs=algo == "adv-sac")
         ts, hist, env, tr = train_cli.train(cfg, str(d / algo), quiet=True, log=lambda *a: None)
         init = jax.jit(tr.init)(jax.random.key(cfg.seed))
         out[algo] = (cfg, ts, hist, env, init)
+        out[algo + "/trainer"] = (tr, d / algo)
     return out
 
 
@@ -117,6 +119,71 @@ def test_her_batches_from_the_trained_buffer_recompute_rewards(runs):
     np.testing.assert_allclose(np.asarray(a.obs[:, 0:3]), np.asarray(b.obs[:, 25:28]), atol=1e-6)
 
 
+def test_each_agent_normalises_with_statistics_of_its_own_view(runs):
+    cfg, ts, _, env, init = runs["adv-sac"]
+    assert cfg.normalize_obs
+    n = int(ts.buffer.size)
+    assert n < ts.buffer.data.obs.shape[0]  # nothing overwritten: the buffer holds every rollout so far
+    data = jax.tree.map(lambda x: np.asarray(x[:n], np.float64), ts.buffer.data)
+    # Statistics over every observation the agents acted on (warm-up included), goal appended.
+    pro_in = np.concatenate([data.obs, data.desired_goal], -1).reshape(-1, env.observation_size)
+    adv_in = np.concatenate([data.adv_obs, data.desired_goal], -1).reshape(-1, env.observation_size)
+    for stats, x in ((ts.obs_stats.pro, pro_in), (ts.obs_stats.adv, adv_in)):
+        np.testing.assert_allclose(np.asarray(stats.mean), x.mean(0), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(stats.std), np.maximum(x.std(0), 1e-2), rtol=1e-3, atol=1e-5)
+    # The two views differ (own gripper first), so one shared normaliser would be wrong for one of them.
+    assert abs(float(ts.obs_stats.pro.mean[0] - ts.obs_stats.adv.mean[0])) > 0.03
+    # The SAC run does not normalise: its statistics never move.
+    sac_ts, sac_init = runs["sac"][1], runs["sac"][4]
+    assert leaves_equal(sac_ts.obs_stats, sac_init.obs_stats)
+
+
+def test_normaliser_floors_std_and_clips():
+    from advjax.training import identity_stats, normalize_obs
+
+    stats = identity_stats(3).replace(mean=np.array([1.0, 0.0, 0.0], np.float32),
+                                      std=np.array([0.5, 1e-6, 2.0], np.float32))
+    x = np.array([[2.0, 0.001, 100.0], [0.0, -1.0, -4.0]], np.float32)
+    np.testing.assert_allclose(np.asarray(normalize_obs(x, stats)), [[2.0, 0.1, 5.0], [-2.0, -5.0, -2.0]],
+                               rtol=1e-6)
+
+
+def test_exports_carry_each_agents_normaliser_and_match_jax(runs, tmp_path):
+    from advjax import checkpoint
+    from advjax.policy import load_policy
+    from advjax.training import normalize_obs
+
+    cfg, ts, _, env, _ = runs["adv-sac"]
+    tr, _ = runs["adv-sac/trainer"]
+    checkpoint.export_policies(str(tmp_path), ts, cfg, env)
+    rng = np.random.default_rng(0)
+    n = int(ts.buffer.size)
+    obs = np.concatenate([np.asarray(ts.buffer.data.obs[:n, 5]), np.asarray(ts.buffer.data.desired_goal[:n, 5])], -1)
+    obs[0, 14] = 10.0  # a velocity far outside the statistics: clipped in both
+    for role, agent, stats, sac in (("protagonist", ts.pro, ts.obs_stats.pro, tr.pro),
+                                    ("adversary", ts.adv, ts.obs_stats.adv, tr.adv)):
+        pol = load_policy(str(tmp_path / f"policy_{role}.npz"))
+        np.testing.assert_allclose(pol.obs_mean, np.asarray(stats.mean), rtol=1e-6)
+        assert pol.meta["obs_clip"] == 5.0
+        want = sac.act(agent.actor_params, normalize_obs(obs, stats), jax.random.key(0), True)
+        np.testing.assert_allclose(pol(obs), np.asarray(want), atol=2e-5)
+        assert not np.allclose(pol(obs + rng.normal(0, 0.05, obs.shape).astype(np.float32)), pol(obs))
+
+
+def test_evaluation_refuses_to_pair_normalised_and_raw_policies(runs, tmp_path):
+    import evaluate
+
+    pro = evaluate.load(str(runs["adv-sac/trainer"][1]))
+    sac = evaluate.load(str(runs["sac/trainer"][1]))
+    assert pro.obs_mean_std is not None and pro.adversary.obs_mean_std is not None and sac.obs_mean_std is None
+    np.testing.assert_allclose(np.asarray(pro.adversary.obs_mean_std.mean), np.asarray(runs["adv-sac"][1].obs_stats.adv.mean))
+    stats = evaluate.pair_stats(pro, pro.adversary)
+    assert stats.pro is pro.obs_mean_std and stats.adv is pro.adversary.obs_mean_std
+    assert evaluate.pair_stats(sac, None) is None
+    with pytest.raises(evaluate.UsageError, match="normalisation"):
+        evaluate.pair_stats(sac, pro.adversary)
+
+
 def test_config_errors_are_one_line():
     import envs
     from advjax.training import make_trainer
@@ -142,6 +209,10 @@ def test_build_config_picks_external_simultaneous_for_double_arm():
     gpu = train_cli.build_config(train_cli.parse_args(["--task", "DoubleArmPick", "--preset", "gpu",
                                                        "--schedule", "alternating"]))
     assert gpu.schedule == "alternating" and gpu.num_envs == 1024 and gpu.protagonist.gamma == 0.98
+    assert gpu.normalize_obs and not cfg.normalize_obs
+    raw = train_cli.build_config(train_cli.parse_args(["--task", "DoubleArmPick", "--preset", "gpu",
+                                                       "--no-normalize-obs"]))
+    assert not raw.normalize_obs
     dclaw = train_cli.build_config(train_cli.parse_args(["--preset", "gpu"]))
     assert dclaw.disturbance_mode == "internal" and dclaw.schedule == "alternating" and dclaw.num_envs == 512
     assert dataclasses.asdict(dclaw)["her_k"] == 4

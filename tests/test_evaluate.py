@@ -158,7 +158,7 @@ def test_video_and_sim2sim_conditions_per_source(tmp_path, monkeypatch):
     for task, path in (("DClawTurnFixed", "r/a"), ("DClawTurnFixed", "r/a/policy_protagonist.npz"),
                        ("DoubleArmPick", "r/pick.npz")):
         cfg = types.SimpleNamespace(task=task, algo="adv-sac")
-        evaluate.write_videos(args, env, cfg, _policy(path, task), None, sources, False, labels)
+        evaluate.write_videos(args, env, cfg, _policy(path, task), None, None, sources, False, labels)
     # zero once at alpha 0, the others at 0.8 (DClaw) or 1.0 (DoubleArmPick); the same run twice keeps both
     assert calls == [("adv-sac_a", [("zero", 0.0), ("random", 0.8), ("adversary", 0.8)]),
                      ("adv-sac_a-2", [("zero", 0.0), ("random", 0.8), ("adversary", 0.8)]),
