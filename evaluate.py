@@ -149,11 +149,14 @@ def evaluation_config(pro: Policy, adv: Policy | None):
 
 def write_figures(out_dir: str, sweeps: list, valves: list, mismatches: list, two_arms: list = ()) -> None:
     """sweep.json + fig4_alpha_sweep.png, valve_angle.json + fig5_valve_angle.png, mismatch.json +
-    mismatch.png, two_arm.json + fig6_two_arm.png (each when computed)."""
+    mismatch.png, two_arm.json + fig6_two_arm.png (each when computed); sweep_seeds.json +
+    fig4_alpha_sweep_seeds.png when the sweep holds several training seeds of one method and budget."""
     from advjax import plots
+    from advjax.evaluation import aggregate_seeds
 
     for name, data, figure, png in (
         ("sweep", sweeps, plots.alpha_sweep_figure, "fig4_alpha_sweep.png"),
+        ("sweep_seeds", aggregate_seeds(sweeps), plots.alpha_sweep_seeds_figure, "fig4_alpha_sweep_seeds.png"),
         ("valve_angle", valves, plots.valve_angle_figure, "fig5_valve_angle.png"),
         ("mismatch", mismatches, plots.mismatch_figure, "mismatch.png"),
         ("two_arm", list(two_arms), plots.two_arm_figure, "fig6_two_arm.png"),
@@ -458,7 +461,8 @@ def main(argv=None):
             res.update(run=path, task=cfg.task, algo=cfg.algo, train_alpha=cfg.alpha, adversary_deterministic=adv_det,
                        adversary_from=adv.source if adv else None, env_steps=pro.env_steps, seed=pro.seed)
             results.append(res)
-            extra = dict(run=path, algo=cfg.algo, adversary_from=res["adversary_from"])
+            extra = dict(run=path, algo=cfg.algo, adversary_from=res["adversary_from"], task=cfg.task,
+                         train_alpha=cfg.alpha, env_steps=pro.env_steps, seed=pro.seed)
             if sweep_alphas:
                 sweep_sources = [x for x in run_sources if x != "zero"]
                 sweeps.append({**extra, **evaluate_policies(ev, pro.actor_params, adv_params, stats,

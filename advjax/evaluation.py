@@ -151,24 +151,27 @@ def mismatch_grid(evaluator, env, pro_params, adv_params, obs_stats, alpha, sour
 
 
 def aggregate_seeds(results: list, metrics=("success_once", "return")) -> list:
-    """Mean and spread over training seeds: results of the same task, algo and training alpha (e.g. the
-    members of a population run) grouped, and per source and alpha the mean, std, min and max of each metric
-    over the group's policies. Only groups of two or more policies are returned."""
+    """Mean and spread over training seeds: results of the same task, algo, training alpha and training budget
+    (env steps; e.g. the members of a population run) grouped, and per source and alpha the mean, std, min
+    and max of each metric over the group's policies. Only groups of two or more policies are returned."""
     groups = {}
     for res in results:
-        groups.setdefault((res.get("task"), res.get("algo"), res.get("train_alpha")), []).append(res)
+        key = (res.get("task"), res.get("algo"), res.get("train_alpha"), res.get("env_steps"))
+        groups.setdefault(key, []).append(res)
     out = []
-    for (task, algo, alpha), members in groups.items():
+    for (task, algo, alpha, env_steps), members in groups.items():
         if len(members) < 2 or any(m["alphas"] != members[0]["alphas"] for m in members):
             continue
-        entry = {"task": task, "algo": algo, "train_alpha": alpha, "alphas": members[0]["alphas"],
-                 "seeds": [m.get("seed") for m in members], "runs": [m.get("run") for m in members]}
+        entry = {"task": task, "algo": algo, "train_alpha": alpha, "env_steps": env_steps,
+                 "alphas": members[0]["alphas"], "seeds": [m.get("seed") for m in members],
+                 "runs": [m.get("run") for m in members]}
         for source in ("zero", "random", "adversary"):
             if not all(source in m for m in members):
                 continue
             entry[source] = {}
             for metric in metrics:
-                entry[source][metric] = spread([m[source][metric] for m in members], axis=0)  # per alpha
+                if all(metric in m[source] for m in members):
+                    entry[source][metric] = spread([m[source][metric] for m in members], axis=0)  # per alpha
         out.append(entry)
     return out
 

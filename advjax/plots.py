@@ -52,6 +52,41 @@ def alpha_sweep_figure(results: list[dict], path: str, metric: str = "return") -
     plt.close(fig)
 
 
+def alpha_sweep_seeds_figure(groups: list[dict], path: str, metric: str = "return") -> None:
+    """Fig. 4 a-c over training seeds: per group (advjax.evaluation.aggregate_seeds of the sweeps) the mean
+    over seeds against alpha, the band one std over seeds, dotted lines the worst and best seed."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4), sharey=True)
+    titles = ["(a) under the trained adversary", "(b) under uniform random noise", "(c) adversary vs noise"]
+
+    def curve(ax, g, source, label, linestyle="-"):
+        s, x = g[source][metric], g["alphas"]
+        ax.plot(x, s["mean"], marker="o", ms=3, linestyle=linestyle, label=label)
+        color = ax.lines[-1].get_color()
+        ax.fill_between(x, [m - d for m, d in zip(s["mean"], s["std"])],
+                        [m + d for m, d in zip(s["mean"], s["std"])], alpha=0.15, color=color)
+        for bound in ("min", "max"):
+            ax.plot(x, s[bound], linestyle=":", linewidth=0.8, color=color)
+
+    for g in groups:
+        name = f"{_label(g)} ({len(g['seeds'])} seeds)"
+        if "adversary" in g:
+            curve(axes[0], g, "adversary", name)
+            curve(axes[2], g, "adversary", f"{name}, adversary")
+        if "random" in g:
+            curve(axes[1], g, "random", name)
+            curve(axes[2], g, "random", f"{name}, random", "--")
+    for ax, title in zip(axes, titles):
+        ax.set_title(title)
+        ax.set_xlabel("disturbance amplitude alpha")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel(f"episode {metric} (mean over seeds, band 1 std, dotted min/max)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def valve_angle_figure(results: list[dict], path: str) -> None:
     """Fig. 5's curves: valve angle against time step per policy and disturbance, with the target line."""
     plt = _pyplot()

@@ -87,7 +87,8 @@ def test_evaluate_population_run_members_seed_spread_and_exploitability(tmp_path
     assert train.main(["--task", "PointReach", "--alpha", "0.5", "--seeds", "2", "--iterations", "2", "--quiet",
                        "--out", str(run)]) == 0
     out = tmp_path / "eval" / "t.json"
-    assert evaluate.main([str(run), "--episodes", "16", "--alphas", "0,0.5", "--out", str(out), "--exploit",
+    assert evaluate.main([str(run), "--episodes", "16", "--alphas", "0,0.5", "--out", str(out), "--sweep",
+                          "--sweep-max", "1", "--sweep-step", "0.5", "--exploit",
                           "--exploit-iterations", "2", "--exploit-envs", "8", "--exploit-updates", "8",
                           "--exploit-batch", "64", "--exploit-seeds", "2", "--exploit-hidden", "16,16"]) == 0
     results = json.loads(out.read_text())
@@ -106,7 +107,31 @@ def test_evaluate_population_run_members_seed_spread_and_exploitability(tmp_path
         assert row["alpha"] == 0.5 and row["seeds"] == [0, 1] and len(r["exploit"]["members"]) == 2
         assert 0.0 <= row["success_once"]["min"] <= row["success_once"]["max"] <= 1.0
     assert "over seeds [0, 1]" in (tmp_path / "eval" / "t.md").read_text()
+    # Fig. 4 over seeds: the sweep's mean and spread over the two members, and its figure.
+    sweeps = json.loads((tmp_path / "eval" / "sweep.json").read_text())
+    (sweep_group,) = json.loads((tmp_path / "eval" / "sweep_seeds.json").read_text())
+    assert sweep_group["alphas"] == [0.0, 0.5, 1.0] and sweep_group["seeds"] == [0, 1]
+    for source in ("random", "adversary"):
+        per_member = np.asarray([s[source]["return"] for s in sweeps])
+        np.testing.assert_allclose(sweep_group[source]["return"]["mean"], per_member.mean(0), rtol=1e-6)
+        np.testing.assert_allclose(sweep_group[source]["return"]["max"], per_member.max(0), rtol=1e-6)
+    assert (tmp_path / "eval" / "fig4_alpha_sweep_seeds.png").stat().st_size > 10_000
     capsys.readouterr()
     assert evaluate.main([str(run), "--exploit", "--exploit-seeds", "0"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: --exploit-seeds") and "\n" not in err
+
+
+def test_seed_groups_need_the_same_method_alpha_and_budget():
+    from advjax.evaluation import aggregate_seeds
+
+    def res(seed, env_steps, algo="adv-sac", value=1.0):
+        return {"task": "T", "algo": algo, "train_alpha": 0.6, "env_steps": env_steps, "seed": seed, "run": str(seed),
+                "alphas": [0.0, 0.5], "random": {"return": [value, value + seed]}}
+
+    groups = aggregate_seeds([res(0, 100), res(1, 100), res(2, 100, value=4.0), res(0, 50), res(1, 100, "sac")])
+    (g,) = groups  # the 50-step run and the lone SAC run are no seeds of the 100-step Adv-SAC experiment
+    assert g["seeds"] == [0, 1, 2] and g["env_steps"] == 100
+    np.testing.assert_allclose(g["random"]["return"]["mean"], [2.0, 3.0])
+    np.testing.assert_allclose(g["random"]["return"]["min"], [1.0, 1.0])
+    assert "zero" not in g
