@@ -84,6 +84,8 @@ def parse_args(argv):
     p.add_argument("--num-envs", type=int, default=None, help="parallel envs (one rollout = that many episodes)")
     p.add_argument("--updates-per-rollout", type=int, default=None, help="gradient steps after each rollout")
     p.add_argument("--batch-size", type=int, default=None, help="SAC batch size of both agents")
+    p.add_argument("--adversary-lr", type=float, default=None, metavar="LR",
+                   help="the adversary's actor and critic learning rate (default: the protagonist's)")
     p.add_argument("--buffer-capacity", type=int, default=None, help="replay rows (transitions)")
     p.add_argument("--physics", default=None, help="physics profile of the task (default fast)")
     p.add_argument("--adversary-objective", default=None,
@@ -145,7 +147,10 @@ def build_config(args):
     if task not in envs.task_names():
         raise UsageError(f"unknown task {task!r}; choose one of {', '.join(envs.task_names())}")
     try:
-        return TrainConfig(protagonist=SACConfig(**sac), adversary=SACConfig(**sac), **fields)
+        adv_sac = dict(sac)
+        if args.adversary_lr is not None:
+            adv_sac.update(actor_lr=args.adversary_lr, critic_lr=args.adversary_lr)
+        return TrainConfig(protagonist=SACConfig(**sac), adversary=SACConfig(**adv_sac), **fields)
     except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
 
@@ -196,10 +201,11 @@ def resumed_config(args):
     given = {k: v for k, v in vars(args).items() if v is not None and k in _CONFIG_FLAGS}
     if "alpha" in given:
         given["alpha"] = parse_alphas(args.alpha)[0]
-    if given or args.batch_size is not None:
+    if given or args.batch_size is not None or args.adversary_lr is not None:
         requested = build_config(args)
         bad = checkpoint.incompatible_fields(saved, requested)
-        explicit = [b for b in bad if b in given or (b in ("protagonist", "adversary") and args.batch_size)]
+        explicit = [b for b in bad if b in given or (b in ("protagonist", "adversary") and args.batch_size)
+                    or (b == "adversary" and args.adversary_lr is not None)]
         if explicit:
             b = explicit[0]
             raise UsageError(

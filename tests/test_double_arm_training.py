@@ -213,6 +213,11 @@ def test_build_config_picks_external_simultaneous_for_double_arm():
     raw = train_cli.build_config(train_cli.parse_args(["--task", "DoubleArmPick", "--preset", "gpu",
                                                        "--no-normalize-obs"]))
     assert not raw.normalize_obs
+    slow = train_cli.build_config(train_cli.parse_args(["--task", "DoubleArmPick", "--preset", "gpu",
+                                                        "--adversary-lr", "1e-4"]))
+    assert (slow.adversary.actor_lr, slow.adversary.critic_lr, slow.protagonist.actor_lr) == (1e-4, 1e-4, 1e-3)
+    with pytest.raises(train_cli.UsageError, match="learning rate|lr"):
+        train_cli.build_config(train_cli.parse_args(["--task", "DoubleArmPick", "--adversary-lr", "-1"]))
     dclaw = train_cli.build_config(train_cli.parse_args(["--preset", "gpu"]))
     assert dclaw.disturbance_mode == "internal" and dclaw.schedule == "alternating" and dclaw.num_envs == 512
     assert dataclasses.asdict(dclaw)["her_k"] == 4
