@@ -134,6 +134,24 @@ def test_same_seed_same_metrics_and_resume_equals_uninterrupted(tmp_path):
     assert policy.meta["role"] == "protagonist" and policy.meta["task"] == "PointReach"
 
 
+def test_normalised_internal_run_shares_one_view_and_resumes_exactly(tmp_path):
+    cfg = point_config(normalize_obs=True)
+    ts_a, hist_a, env, tr = train_cli.train(cfg, str(tmp_path / "a"), quiet=True, log=lambda *a: None)
+    n = int(ts_a.buffer.size)
+    obs = np.asarray(ts_a.buffer.data.obs[:n], np.float64)
+    for stats in (ts_a.obs_stats.pro, ts_a.obs_stats.adv):  # internal mode: both agents see the same obs
+        np.testing.assert_allclose(np.asarray(stats.mean), obs.mean(0), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(stats.std), np.maximum(obs.std(0), 1e-2), rtol=1e-3)
+    # Normalising changes what the policy sees: the same key trains a different agent than raw inputs do.
+    ts_raw, *_ = train_cli.train(point_config(), str(tmp_path / "raw"), quiet=True, log=lambda *a: None)
+    assert not leaves_equal(ts_raw.pro.actor_params, ts_a.pro.actor_params)
+    # The statistics are part of the checkpoint: an interrupted run resumes to the same state.
+    d = str(tmp_path / "d")
+    train_cli.train(cfg, d, max_chunks=1, quiet=True, log=lambda *a: None)
+    ts_d, *_ = train_cli.train(cfg, d, resume=True, quiet=True, log=lambda *a: None)
+    assert leaves_equal((ts_d.obs_stats, ts_d.pro), (ts_a.obs_stats, ts_a.pro))
+
+
 def test_nan_stops_training_naming_agent_and_keeps_last_checkpoint(tmp_path, monkeypatch):
     cfg = point_config()
     d = str(tmp_path / "nan")
