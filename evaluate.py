@@ -17,6 +17,8 @@ import json
 import os
 import sys
 
+from advjax.plots import TWO_ARM_CONDITIONS
+
 
 class UsageError(Exception):
     pass
@@ -137,12 +139,13 @@ def pair_stats(pro: Policy, adv: Policy | None):
     return ObsStats(pro=pro_s, adv=adv_s)
 
 
-def evaluation_config(pro: Policy, adv: Policy | None):
+def evaluation_config(pro: Policy, adv: Policy | None, stats):
+    """The TrainConfig that evaluates `pro` against `adv`; `stats` is their pair_stats."""
     from advjax.sac import SACConfig
     from advjax.training import TrainConfig
 
     return TrainConfig(task=pro.task, physics=pro.physics, algo=pro.algo, alpha=pro.train_alpha,
-                       disturbance_mode=pro.disturbance_mode, normalize_obs=pair_stats(pro, adv) is not None,
+                       disturbance_mode=pro.disturbance_mode, normalize_obs=stats is not None,
                        protagonist=SACConfig(hidden=pro.hidden),
                        adversary=SACConfig(hidden=adv.hidden if adv else pro.hidden))
 
@@ -175,7 +178,7 @@ def write_figures(out_dir: str, sweeps: list, valves: list, mismatches: list, tw
 
 TWO_ARM_TASK = "DoubleArmPick"  # Fig. 6: the second robot as trained adversary, random robot, locked robot
 TWO_ARM_ALPHA = 1.0
-TWO_ARM_NAMES = {"adversary": "trained adversary", "random": "random robot", "zero": "locked robot"}
+TWO_ARM_NAMES = dict(TWO_ARM_CONDITIONS)  # source -> condition name, in Fig. 6's order
 SIM2SIM_TASK = "DClawTurnFixed"
 VIDEO_FORMATS = ("gif", "mp4")
 
@@ -440,7 +443,8 @@ def main(argv=None):
                 print(f"note: {path} has no trained adversary (pass --adversary-from); skipping that source",
                       file=sys.stderr)
                 run_sources.remove("adversary")
-            cfg = evaluation_config(pro, adv)
+            stats = pair_stats(pro, adv)
+            cfg = evaluation_config(pro, adv, stats)
             if (cfg.task, cfg.physics) not in made_envs:
                 made_envs[cfg.task, cfg.physics] = envs.make(
                     cfg.task, **({"physics": cfg.physics} if cfg.task != "PointReach" else {}))
@@ -455,7 +459,6 @@ def main(argv=None):
                 evaluators[ev_key] = make_evaluator(env, cfg, args.episodes, adversary_deterministic=adv_det)
             ev = evaluators[ev_key]
             adv_params = adv.actor_params if adv else pro.actor_params
-            stats = pair_stats(pro, adv)
             res = evaluate_policies(ev, pro.actor_params, adv_params, stats, alphas, run_sources,
                                     args.seed)
             res.update(run=path, task=cfg.task, algo=cfg.algo, train_alpha=cfg.alpha, adversary_deterministic=adv_det,

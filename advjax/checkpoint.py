@@ -21,7 +21,7 @@ from flax import serialization
 
 from advjax.policy import export_policy
 from advjax.sac import SACConfig
-from advjax.training import NORM_CLIP, NORM_STD_MIN, TrainConfig, TrainState
+from advjax.training import NORM_CLIP, TrainConfig, TrainState
 
 # Fields a resumed run may change; every other field must match the checkpoint's config.
 RESUMABLE_CHANGES = ("iterations",)
@@ -123,7 +123,7 @@ def export_policies(run_dir: str, ts: TrainState, cfg: TrainConfig, env) -> list
     for role, agent, stats in roles:
         size = int(np.shape(stats.mean)[-1])
         if cfg.normalize_obs:
-            mean, std = np.asarray(stats.mean), np.maximum(np.asarray(stats.std), NORM_STD_MIN)
+            mean, std = np.asarray(stats.mean), np.asarray(stats.std)  # std already floored at NORM_STD_MIN
             extra = {"obs_clip": NORM_CLIP}
         else:
             mean, std, extra = np.zeros(size, np.float32), np.ones(size, np.float32), {}

@@ -28,38 +28,46 @@ def _curve(ax, res, source, metric, **style):
         ax.fill_between(x, lo, hi, alpha=0.15, color=ax.lines[-1].get_color())
 
 
-def alpha_sweep_figure(results: list[dict], path: str, metric: str = "return") -> None:
-    """Fig. 4 a-c: each policy against alpha under the adversary, under random noise, and both per policy."""
+def _sweep_figure(entries: list[dict], path: str, curve, name, ylabel: str, note: str | None = None) -> None:
+    """Fig. 4's three panels: `curve(ax, entry, source, label, linestyle)` draws one entry's line for one source
+    (adversary in (a), random noise in (b), both in (c)); `name(entry)` labels it."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4), sharey=True)
     titles = ["(a) under the trained adversary", "(b) under uniform random noise", "(c) adversary vs noise"]
-    for res in results:
-        name = _label(res)
-        if "adversary" in res:
-            _curve(axes[0], res, "adversary", metric, label=name)
-            _curve(axes[2], res, "adversary", metric, label=f"{name}, adversary")
-        if "random" in res:
-            _curve(axes[1], res, "random", metric, label=name)
-            _curve(axes[2], res, "random", metric, label=f"{name}, random", linestyle="--")
+    for e in entries:
+        label = name(e)
+        if "adversary" in e:
+            curve(axes[0], e, "adversary", label, "-")
+            curve(axes[2], e, "adversary", f"{label}, adversary", "-")
+        if "random" in e:
+            curve(axes[1], e, "random", label, "-")
+            curve(axes[2], e, "random", f"{label}, random", "--")
     for ax, title in zip(axes, titles):
         ax.set_title(title)
         ax.set_xlabel("disturbance amplitude alpha")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    axes[0].set_ylabel("episode return (mean, band = 1 std over episodes)" if metric == "return" else metric)
+    axes[0].set_ylabel(ylabel)
+    if note:
+        fig.suptitle(note, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
+def alpha_sweep_figure(results: list[dict], path: str, metric: str = "return") -> None:
+    """Fig. 4 a-c: each policy against alpha under the adversary, under random noise, and both per policy."""
+    def curve(ax, res, source, label, linestyle):
+        _curve(ax, res, source, metric, label=label, linestyle=linestyle)
+
+    _sweep_figure(results, path, curve, _label,
+                  "episode return (mean, band = 1 std over episodes)" if metric == "return" else metric)
+
+
 def alpha_sweep_seeds_figure(groups: list[dict], path: str, metric: str = "return") -> None:
     """Fig. 4 a-c over training seeds: per group (advjax.evaluation.aggregate_seeds of the sweeps) the mean
     over seeds against alpha, the band one std over seeds, dotted lines the worst and best seed."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4), sharey=True)
-    titles = ["(a) under the trained adversary", "(b) under uniform random noise", "(c) adversary vs noise"]
-
-    def curve(ax, g, source, label, linestyle="-"):
+    def curve(ax, g, source, label, linestyle):
         s, x = g[source][metric], g["alphas"]
         ax.plot(x, s["mean"], marker="o", ms=3, linestyle=linestyle, label=label)
         color = ax.lines[-1].get_color()
@@ -68,24 +76,8 @@ def alpha_sweep_seeds_figure(groups: list[dict], path: str, metric: str = "retur
         for bound in ("min", "max"):
             ax.plot(x, s[bound], linestyle=":", linewidth=0.8, color=color)
 
-    for g in groups:
-        name = f"{_label(g)} ({len(g['seeds'])} seeds)"
-        if "adversary" in g:
-            curve(axes[0], g, "adversary", name)
-            curve(axes[2], g, "adversary", f"{name}, adversary")
-        if "random" in g:
-            curve(axes[1], g, "random", name)
-            curve(axes[2], g, "random", f"{name}, random", "--")
-    for ax, title in zip(axes, titles):
-        ax.set_title(title)
-        ax.set_xlabel("disturbance amplitude alpha")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    axes[0].set_ylabel(f"episode {metric}, mean over seeds")
-    fig.suptitle("band: 1 std over seeds; dotted: the worst and best seed", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _sweep_figure(groups, path, curve, lambda g: f"{_label(g)} ({len(g['seeds'])} seeds)",
+                  f"episode {metric}, mean over seeds", "band: 1 std over seeds; dotted: the worst and best seed")
 
 
 def valve_angle_figure(results: list[dict], path: str) -> None:

@@ -197,11 +197,6 @@ def normalize_obs(obs: jax.Array, stats) -> jax.Array:
     return jnp.clip((obs - stats.mean) / std, -NORM_CLIP, NORM_CLIP)
 
 
-def identity_stats(size: int):
-    """Statistics (mean 0, std 1) for an agent that was trained without normalisation."""
-    return running_statistics.NestedMeanStd(mean=jnp.zeros(size, jnp.float32), std=jnp.ones(size, jnp.float32))
-
-
 @struct.dataclass
 class TrainState:
     """The complete state of a run: restoring it continues the run exactly."""

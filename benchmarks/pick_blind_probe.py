@@ -23,22 +23,18 @@ OTHER = slice(25, 33)  # the other robot's grip point, grip velocity * dt and fi
 def probe(path: str, episodes: int, seed: int = 0) -> dict:
     import jax
     import jax.numpy as jnp
-    from brax.training.acme.running_statistics import NestedMeanStd
 
     import envs
-    from advjax.policy import actor_params_from_export, load_policy
+    import evaluate
     from advjax.sac import SACConfig, make_sac
     from advjax.training import normalize_obs
 
-    pol = load_policy(path)
-    if pol.meta.get("task") != "DoubleArmPick":
-        raise ValueError(f"{path} is a {pol.meta.get('task')} policy; the probe needs a DoubleArmPick protagonist")
-    env = envs.make("DoubleArmPick", physics=pol.meta.get("physics", "fast"))
-    params = actor_params_from_export(pol)
-    sac = make_sac(env.observation_size, env.protagonist_action_size,
-                   SACConfig(hidden=tuple(k.shape[1] for k, _ in pol.hidden)))
-    stats = NestedMeanStd(mean=jnp.asarray(pol.obs_mean), std=jnp.asarray(pol.obs_std))
-    normalized = bool(jnp.any(stats.mean != 0) or jnp.any(stats.std != 1))
+    pol = evaluate.load(path)
+    if pol.task != "DoubleArmPick":
+        raise ValueError(f"{path} is a {pol.task} policy; the probe needs a DoubleArmPick protagonist")
+    env = envs.make("DoubleArmPick", physics=pol.physics)
+    params, stats = pol.actor_params, pol.obs_mean_std  # stats None: trained without normalisation
+    sac = make_sac(env.observation_size, env.protagonist_action_size, SACConfig(hidden=pol.hidden))
 
     def episode(key, blind: bool):
         k_reset, k_steps = jax.random.split(key)
@@ -47,7 +43,7 @@ def probe(path: str, episodes: int, seed: int = 0) -> dict:
 
         def body(s, k):
             obs = s.obs.at[OTHER].set(at_reset) if blind else s.obs
-            a_pro = sac.act(params, normalize_obs(obs, stats) if normalized else obs, k, True)
+            a_pro = sac.act(params, obs if stats is None else normalize_obs(obs, stats), k, True)
             a_adv = jax.random.uniform(k, (env.adversary_action_size,), minval=-1.0, maxval=1.0)
             s = env.step(s, jnp.concatenate([a_pro, a_adv]))
             return s, (s.metrics["success"], s.metrics["block_off_table"])
@@ -77,9 +73,11 @@ def main(argv=None) -> int:
     if args.episodes < 1:
         print("error: --episodes must be >= 1", file=sys.stderr)
         return 2
+    import evaluate
+
     try:
         res = probe(args.policy, args.episodes, args.seed)
-    except ValueError as e:
+    except (ValueError, evaluate.UsageError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.out:

@@ -139,10 +139,11 @@ def test_each_agent_normalises_with_statistics_of_its_own_view(runs):
 
 
 def test_normaliser_floors_std_and_clips():
-    from advjax.training import identity_stats, normalize_obs
+    from brax.training.acme.running_statistics import NestedMeanStd
 
-    stats = identity_stats(3).replace(mean=np.array([1.0, 0.0, 0.0], np.float32),
-                                      std=np.array([0.5, 1e-6, 2.0], np.float32))
+    from advjax.training import normalize_obs
+
+    stats = NestedMeanStd(mean=np.array([1.0, 0.0, 0.0], np.float32), std=np.array([0.5, 1e-6, 2.0], np.float32))
     x = np.array([[2.0, 0.001, 100.0], [0.0, -1.0, -4.0]], np.float32)
     np.testing.assert_allclose(np.asarray(normalize_obs(x, stats)), [[2.0, 0.1, 5.0], [-2.0, -5.0, -2.0]],
                                rtol=1e-6)
