@@ -84,7 +84,10 @@ def load(path: str) -> Policy:
         raise UsageError(str(e)) from None
     env = envs.make(cfg.task, **({"physics": cfg.physics} if cfg.task != "PointReach" else {}))
     template = jax.jit(make_trainer(env, cfg).init)(jax.random.key(cfg.seed))
-    ts = checkpoint.Checkpoints(path, include_buffer=options.get("save_buffer", True)).restore(template)
+    try:
+        ts = checkpoint.Checkpoints(path, include_buffer=options.get("save_buffer", True)).restore(template)
+    except ValueError as e:
+        raise UsageError(f"{path}: {e}") from None
     stats = lambda s: NestedMeanStd(mean=s.mean, std=s.std) if cfg.normalize_obs else None  # noqa: E731
     common = (cfg.task, cfg.physics, cfg.algo, cfg.alpha, cfg.disturbance_mode)
     pro = Policy(path, *common, cfg.protagonist.hidden, ts.pro.actor_params, stats(ts.obs_stats.pro),
@@ -109,20 +112,30 @@ def load_all(path: str) -> list:
         raise UsageError(str(e)) from None
     pop = options.get("population")
     if not pop:
-        return [load(path)]
+        if os.path.isdir(os.path.join(path, "checkpoints")):
+            return [load(path)]
+        # A run directory copied without its checkpoints (as in results/): its policy exports.
+        return [load_exports(path, f"run {path} has neither checkpoints nor a policy export; pass an exported "
+                                   f"policy_*.npz or a complete run directory")]
     policies = []
     for alpha, seed in zip(pop["alphas"], pop["seeds"]):
         d = os.path.join(path, "members", member_name(alpha, seed))
-        pro_npz, adv_npz = (os.path.join(d, f"policy_{r}.npz") for r in ("protagonist", "adversary"))
-        if not os.path.isfile(pro_npz):
-            raise UsageError(f"population member {d} has no policy export yet; let the run finish a chunk "
-                             f"(or --resume {path})")
-        pro = load(pro_npz)
-        if os.path.isfile(adv_npz):
-            pro.adversary = load(adv_npz)
+        pro = load_exports(d, f"population member {d} has no policy export yet; let the run finish a chunk "
+                              f"(or --resume {path})")
         pro.seed = seed
         policies.append(pro)
     return policies
+
+
+def load_exports(d: str, missing: str) -> Policy:
+    """The protagonist exported in directory d, with the adversary exported beside it if there is one."""
+    pro_npz, adv_npz = (os.path.join(d, f"policy_{r}.npz") for r in ("protagonist", "adversary"))
+    if not os.path.isfile(pro_npz):
+        raise UsageError(missing)
+    pro = load(pro_npz)
+    if os.path.isfile(adv_npz):
+        pro.adversary = load(adv_npz)
+    return pro
 
 
 def pair_stats(pro: Policy, adv: Policy | None):
@@ -148,6 +161,32 @@ def evaluation_config(pro: Policy, adv: Policy | None, stats):
                        disturbance_mode=pro.disturbance_mode, normalize_obs=stats is not None,
                        protagonist=SACConfig(hidden=pro.hidden),
                        adversary=SACConfig(hidden=adv.hidden if adv else pro.hidden))
+
+
+def write_tables(out: str, results: list, seed_groups: list, two_arms: list) -> None:
+    """The results as JSON at `out`, the Markdown tables beside it (.md) and the seed groups (_seeds.json)."""
+    from advjax.evaluation import format_seed_table, format_table
+    from advjax.exploit import format_exploit_table
+
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out, "w") as f:
+        json.dump(results, f, indent=1)
+    with open(os.path.splitext(out)[0] + ".md", "w") as f:
+        for res in results:
+            names = TWO_ARM_NAMES if res["task"] == TWO_ARM_TASK else None
+            f.write(f"## {res['run']} ({res['algo']})\n\n{format_table(res, 'success_once', names)}\n\n")
+            if "sim2sim" in res:
+                f.write(f"{format_sim2sim(res['sim2sim'])}\n\n")
+            if "exploit" in res:
+                f.write(f"{format_exploit_table(res['exploit'], res['algo'])}\n\n")
+        for group in seed_groups:
+            f.write(f"## {group['algo']} over seeds {group['seeds']}\n\n{format_seed_table(group)}\n\n"
+                    f"{format_seed_table(group, 'return')}\n\n")
+        if two_arms:
+            f.write(f"## Two-arm pick (Fig. 6)\n\n{format_two_arm(two_arms)}\n\n")
+    if seed_groups:
+        with open(os.path.splitext(out)[0] + "_seeds.json", "w") as f:
+            json.dump(seed_groups, f, indent=1)
 
 
 def write_figures(out_dir: str, sweeps: list, valves: list, mismatches: list, two_arms: list = ()) -> None:
@@ -431,7 +470,8 @@ def main(argv=None):
             shared_adv = load(args.adversary_from)
             shared_adv = shared_adv.adversary or shared_adv
         results, sweeps, valves, mismatches, two_arms, videos, labels = [], [], [], [], [], [], set()
-        made_envs, evaluators = {}, {}  # shared by policies of one evaluation config (population members)
+        # Shared by the policies of one evaluation config (population members): compiled once.
+        made_envs, evaluators, exploiters = {}, {}, {}
         policies = [pol for path in args.runs for pol in load_all(path)]
         for pro in policies:
             path = pro.source
@@ -496,11 +536,15 @@ def main(argv=None):
                 else:
                     print(f"note: sim-to-sim covers {SIM2SIM_TASK} only; {path} is {cfg.task}", file=sys.stderr)
             if args.exploit:
-                from advjax.exploit import exploitability, format_exploit_table
+                from advjax.exploit import Exploiter
 
-                res["exploit"] = exploitability(env, cfg, pro.actor_params, exploit_alphas,
-                                                list(range(args.exploit_seeds)), exploit_budget,
-                                                episodes=args.episodes, eval_seed=args.seed, log=print)
+                if ev_key not in exploiters:
+                    try:
+                        exploiters[ev_key] = Exploiter(env, cfg, exploit_budget, args.episodes)
+                    except ValueError as e:
+                        raise UsageError(f"--exploit: {path}: {e}") from None
+                res["exploit"] = exploiters[ev_key](pro.actor_params, exploit_alphas, list(range(args.exploit_seeds)),
+                                                    eval_seed=args.seed, log=print)
             if args.video:
                 written = write_videos(args, env, cfg, pro, adv_params, stats, run_sources, adv_det, labels)
                 videos.extend(written)
@@ -515,7 +559,13 @@ def main(argv=None):
             if "sim2sim" in res:
                 print(format_sim2sim(res["sim2sim"]))
             if "exploit" in res:
+                from advjax.exploit import format_exploit_table
+
                 print(format_exploit_table(res["exploit"], cfg.algo))
+            if args.out:  # after every policy: an evaluation cut short keeps the policies it finished
+                from advjax.evaluation import aggregate_seeds
+
+                write_tables(args.out, results, aggregate_seeds(results), two_arms)
         from advjax.evaluation import aggregate_seeds, format_seed_table
 
         seed_groups = aggregate_seeds(results)
@@ -525,27 +575,7 @@ def main(argv=None):
         if two_arms:
             print(format_two_arm(two_arms))
         if args.out:
-            os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-            with open(args.out, "w") as f:
-                json.dump(results, f, indent=1)
-            with open(os.path.splitext(args.out)[0] + ".md", "w") as f:
-                for res in results:
-                    names = TWO_ARM_NAMES if res["task"] == TWO_ARM_TASK else None
-                    f.write(f"## {res['run']} ({res['algo']})\n\n{format_table(res, 'success_once', names)}\n\n")
-                    if "sim2sim" in res:
-                        f.write(f"{format_sim2sim(res['sim2sim'])}\n\n")
-                    if "exploit" in res:
-                        from advjax.exploit import format_exploit_table
-
-                        f.write(f"{format_exploit_table(res['exploit'], res['algo'])}\n\n")
-                for group in seed_groups:
-                    f.write(f"## {group['algo']} over seeds {group['seeds']}\n\n{format_seed_table(group)}\n\n"
-                            f"{format_seed_table(group, 'return')}\n\n")
-                if two_arms:
-                    f.write(f"## Two-arm pick (Fig. 6)\n\n{format_two_arm(two_arms)}\n\n")
-            if seed_groups:
-                with open(os.path.splitext(args.out)[0] + "_seeds.json", "w") as f:
-                    json.dump(seed_groups, f, indent=1)
+            write_tables(args.out, results, seed_groups, two_arms)
             out_dir = os.path.dirname(os.path.abspath(args.out))
             write_figures(out_dir, sweeps, valves, mismatches, two_arms)
     except UsageError as e:

@@ -52,10 +52,13 @@ TASK_PRESETS = {
         # The paper's code: batch 512, lr 1e-4, polyak 0.95, 3 x 512 nets, gamma 0.98, HER k = 4, normalised
         # observations. Here 1024 parallel envs, each rollout followed by 2048 updates of batch 2048 (each
         # stored transition is sampled about 80 times, as in DDPG+HER's parallel runs), 96 iterations (4.9M
-        # env steps per agent), lr 1e-3 as RL-Zoo's TQC+HER.
+        # env steps per agent), lr 1e-3 as RL-Zoo's TQC+HER. The adversary learns at 1e-4 (the paper's code's
+        # rate): with both at 1e-3 the protagonist's training success collapsed after 1M env steps
+        # (benchmarks/RESULTS.md, DoubleArmPick run 2 against run 3).
         "gpu": dict(num_envs=1024, iterations=96, iterations_per_chunk=8, updates_per_rollout=2048,
                     buffer_capacity=1_000_000, her_k=4, normalize_obs=True,
-                    sac=dict(batch_size=2048, gamma=0.98, tau=0.05, actor_lr=1e-3, critic_lr=1e-3)),
+                    sac=dict(batch_size=2048, gamma=0.98, tau=0.05, actor_lr=1e-3, critic_lr=1e-3),
+                    adversary_sac=dict(actor_lr=1e-4, critic_lr=1e-4)),
     },
 }
 
@@ -85,7 +88,14 @@ def parse_args(argv):
     p.add_argument("--updates-per-rollout", type=int, default=None, help="gradient steps after each rollout")
     p.add_argument("--batch-size", type=int, default=None, help="SAC batch size of both agents")
     p.add_argument("--adversary-lr", type=float, default=None, metavar="LR",
-                   help="the adversary's actor and critic learning rate (default: the protagonist's)")
+                   help="the adversary's actor and critic learning rate (default: the protagonist's; 1e-4 in "
+                        "DoubleArmPick's gpu preset)")
+    p.add_argument("--fused-update", default=None, action=argparse.BooleanOptionalAction,
+                   help="both agents: critic, actor and temperature gradients in one backward pass, the actor on "
+                        "the pre-update critic (default off: three steps, the actor on the updated critic)")
+    p.add_argument("--compute-dtype", default=None, choices=("float32", "bfloat16"),
+                   help="dtype the networks' layers compute in (parameters, losses and Adam stay float32; "
+                        "default float32)")
     p.add_argument("--buffer-capacity", type=int, default=None, help="replay rows (transitions)")
     p.add_argument("--physics", default=None, help="physics profile of the task (default fast)")
     p.add_argument("--adversary-objective", default=None,
@@ -128,9 +138,11 @@ def build_config(args):
     sac = dict(preset.pop("sac"))
     per_task = dict(TASK_PRESETS.get(task, {}).get(args.preset, {}))
     sac.update(per_task.pop("sac", {}))
+    adversary_sac = per_task.pop("adversary_sac", {})  # the adversary's own values, over the shared ones
     preset.update(TASK_DEFAULTS.get(task, {}), **per_task)
-    if args.batch_size is not None:
-        sac["batch_size"] = args.batch_size
+    for name in ("batch_size", "fused_update", "compute_dtype"):
+        if getattr(args, name) is not None:
+            sac[name] = getattr(args, name)
     alphas = parse_alphas(args.alpha)
     flags = dict(task=args.task, algo=args.algo, alpha=alphas[0] if alphas else None, seed=args.seed,
                  iterations=args.iterations,
@@ -147,7 +159,7 @@ def build_config(args):
     if task not in envs.task_names():
         raise UsageError(f"unknown task {task!r}; choose one of {', '.join(envs.task_names())}")
     try:
-        adv_sac = dict(sac)
+        adv_sac = {**sac, **adversary_sac}
         if args.adversary_lr is not None:
             adv_sac.update(actor_lr=args.adversary_lr, critic_lr=args.adversary_lr)
         return TrainConfig(protagonist=SACConfig(**sac), adversary=SACConfig(**adv_sac), **fields)
@@ -201,10 +213,11 @@ def resumed_config(args):
     given = {k: v for k, v in vars(args).items() if v is not None and k in _CONFIG_FLAGS}
     if "alpha" in given:
         given["alpha"] = parse_alphas(args.alpha)[0]
-    if given or args.batch_size is not None or args.adversary_lr is not None:
+    agent_flags = [f for f in ("batch_size", "fused_update", "compute_dtype") if getattr(args, f) is not None]
+    if given or agent_flags or args.adversary_lr is not None:
         requested = build_config(args)
         bad = checkpoint.incompatible_fields(saved, requested)
-        explicit = [b for b in bad if b in given or (b in ("protagonist", "adversary") and args.batch_size)
+        explicit = [b for b in bad if b in given or (b in ("protagonist", "adversary") and agent_flags)
                     or (b == "adversary" and args.adversary_lr is not None)]
         if explicit:
             b = explicit[0]

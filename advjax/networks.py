@@ -2,12 +2,18 @@
 
 Modules are flax.linen; the helpers are pure functions of arrays so the SAC
 losses can be tested without building any network.
+
+Every module takes a `dtype`, the dtype its Dense and LayerNorm layers compute
+in (default float32). Parameters are always float32 (flax's `param_dtype`), so a
+bfloat16 and a float32 module share one parameter tree, and every output (actor
+mean and log_std, Q) is cast back to float32 so losses, log-probs and Adam stay
+in float32.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import flax.linen as nn
 import jax
@@ -23,6 +29,13 @@ _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 # early exploration as wide as an unsquashed head would give.
 _LOG_STD_OFFSET = math.log((0.0 - LOG_STD_MIN) / (LOG_STD_MAX - 0.0))
 
+Dtype = Any  # a jnp dtype (or its name) that flax layers compute in
+
+
+def _to_float32(x: jax.Array) -> jax.Array:
+    """A network output as handed to the losses: float32 whatever the compute dtype."""
+    return x.astype(jnp.float32)
+
 
 class MLP(nn.Module):
     """Dense -> [LayerNorm] -> activation for each hidden size; no output layer."""
@@ -30,13 +43,14 @@ class MLP(nn.Module):
     hidden: Sequence[int]  # widths of the hidden layers
     layer_norm: bool = False  # LayerNorm after each hidden Dense (before the activation)
     activation: Callable[[jax.Array], jax.Array] = nn.relu  # hidden nonlinearity
+    dtype: Dtype = jnp.float32  # compute dtype of the layers; parameters stay float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for width in self.hidden:
-            x = nn.Dense(width)(x)
+            x = nn.Dense(width, dtype=self.dtype)(x)
             if self.layer_norm:
-                x = nn.LayerNorm()(x)
+                x = nn.LayerNorm(dtype=self.dtype)(x)
             x = self.activation(x)
         return x
 
@@ -56,12 +70,13 @@ class Actor(nn.Module):
     action_size: int  # dimension of the action space
     hidden: Sequence[int]  # widths of the hidden layers
     layer_norm: bool = False  # LayerNorm in the hidden layers
+    dtype: Dtype = jnp.float32  # compute dtype of the layers; parameters and outputs are float32
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-        x = MLP(self.hidden, self.layer_norm)(obs)
-        mean = nn.Dense(self.action_size)(x)
-        log_std = squash_log_std(nn.Dense(self.action_size)(x))
+        x = MLP(self.hidden, self.layer_norm, dtype=self.dtype)(obs)
+        mean = _to_float32(nn.Dense(self.action_size, dtype=self.dtype)(x))
+        log_std = squash_log_std(_to_float32(nn.Dense(self.action_size, dtype=self.dtype)(x)))
         return mean, log_std
 
 
@@ -70,12 +85,13 @@ class _Critic(nn.Module):
 
     hidden: Sequence[int]  # widths of the hidden layers
     layer_norm: bool = False  # LayerNorm in the hidden layers
+    dtype: Dtype = jnp.float32  # compute dtype of the layers; parameters and the output are float32
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
         x = jnp.concatenate([obs, action], axis=-1)
-        x = MLP(self.hidden, self.layer_norm)(x)
-        return nn.Dense(1)(x)[..., 0]
+        x = MLP(self.hidden, self.layer_norm, dtype=self.dtype)(x)
+        return _to_float32(nn.Dense(1, dtype=self.dtype)(x)[..., 0])
 
 
 class Critics(nn.Module):
@@ -88,6 +104,7 @@ class Critics(nn.Module):
     hidden: Sequence[int]  # widths of the hidden layers of every member
     n_critics: int = 2  # ensemble size
     layer_norm: bool = False  # LayerNorm in the hidden layers
+    dtype: Dtype = jnp.float32  # compute dtype of the layers; parameters and Q are float32
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
@@ -99,7 +116,7 @@ class Critics(nn.Module):
             out_axes=-1,
             axis_size=self.n_critics,
         )
-        return ensemble(self.hidden, self.layer_norm, name="ensemble")(obs, action)
+        return ensemble(self.hidden, self.layer_norm, dtype=self.dtype, name="ensemble")(obs, action)
 
 
 def log_one_minus_tanh_sq(u: jax.Array) -> jax.Array:

@@ -6,6 +6,11 @@ One agent serves both players of adversarial SAC:
   * objective="min_literal": the adversary as literally written in the paper:
     the critic learns the protagonist-style soft value of r, and the actor
     minimises alpha*log_pi + min(Q1, Q2).
+
+Two opt-in speed options (see SACConfig): `fused_update` computes the critic,
+actor and temperature gradients in one backward pass (the actor then follows the
+pre-update critic, as brax does), and `compute_dtype="bfloat16"` runs the
+networks' layers in bfloat16 with float32 parameters, losses and optimisers.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ ActorApply = Callable[[Params, jax.Array], tuple[jax.Array, jax.Array]]  # obs -
 CriticApply = Callable[[Params, jax.Array, jax.Array], jax.Array]  # (obs, act) -> [..., n_critics]
 
 OBJECTIVES = ("max", "min_literal")
+COMPUTE_DTYPES = ("float32", "bfloat16")
 
 
 def _check(ok: bool, message: str) -> None:
@@ -60,6 +66,10 @@ class SACConfig:
     actor_delay: int = 1  # update actor and temperature once every actor_delay critic updates
     grad_clip: float | None = None  # global-norm clip of actor and critic gradients; None disables
     objective: str = "max"  # "max" (standard SAC) or "min_literal" (the paper's literal adversary)
+    # One value_and_grad for critic, actor and temperature, the actor on the PRE-update critic (brax's order);
+    # False: three steps, the actor on the freshly updated critic. Needs actor_delay == 1.
+    fused_update: bool = False
+    compute_dtype: str = "float32"  # dtype the networks' layers compute in: "float32" or "bfloat16"
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", _positive_int_tuple("hidden", self.hidden))
@@ -83,6 +93,16 @@ class SACConfig:
         )
         _check(self.grad_clip is None or self.grad_clip > 0, f"grad_clip must be > 0 or None, got {self.grad_clip}")
         _check(self.objective in OBJECTIVES, f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
+        _check(isinstance(self.fused_update, bool), f"fused_update must be a bool, got {self.fused_update!r}")
+        _check(
+            not (self.fused_update and self.actor_delay > 1),
+            f"fused_update=True updates actor and temperature at every step, so it needs actor_delay=1, "
+            f"got actor_delay={self.actor_delay}; set fused_update=False to delay the actor",
+        )
+        _check(
+            self.compute_dtype in COMPUTE_DTYPES,
+            f"compute_dtype must be one of {COMPUTE_DTYPES}, got {self.compute_dtype!r}",
+        )
 
 
 @flax.struct.dataclass
@@ -151,12 +171,18 @@ def critic_loss(
     for both objectives: under "min_literal" the critic still learns the
     protagonist-style soft value of r. Returns (loss, {"q": [B, n], "target": [B]}).
     """
-    next_mean, next_log_std = actor_apply(actor_params, batch.next_obs)
-    next_action, next_log_pi = sample_tanh_gaussian(next_mean, next_log_std, key)
-    next_q_min = jnp.min(critic_apply(target_critic_params, batch.next_obs, next_action), axis=-1)
-    target = critic_target(
-        cfg.reward_scale * batch.reward, batch.discount, next_q_min, next_log_pi, jnp.exp(log_alpha)
+    next_policy = actor_apply(actor_params, batch.next_obs)
+    return _bellman_loss(
+        critic_params, target_critic_params, next_policy, jnp.exp(log_alpha), batch, key,
+        critic_apply=critic_apply, cfg=cfg,
     )
+
+
+def _bellman_loss(critic_params, target_critic_params, next_policy, temperature, batch, key, *, critic_apply, cfg):
+    """critic_loss given next_policy = (mean, log_std) of the policy at batch.next_obs."""
+    next_action, next_log_pi = sample_tanh_gaussian(*next_policy, key)
+    next_q_min = jnp.min(critic_apply(target_critic_params, batch.next_obs, next_action), axis=-1)
+    target = critic_target(cfg.reward_scale * batch.reward, batch.discount, next_q_min, next_log_pi, temperature)
     target = jax.lax.stop_gradient(target)
     q = critic_apply(critic_params, batch.obs, batch.action)
     batch_axes = tuple(range(q.ndim - 1))
@@ -181,10 +207,15 @@ def actor_loss(
     "min_literal": mean(alpha * log_pi + min Q)  (minimise Q, still maximise entropy)
     The temperature is a constant here; it has its own loss.
     """
-    mean, log_std = actor_apply(actor_params, obs)
-    action, log_pi = sample_tanh_gaussian(mean, log_std, key)
-    q_min = jnp.min(critic_apply(critic_params, obs, action), axis=-1)
     temperature = jax.lax.stop_gradient(jnp.exp(log_alpha))
+    return _policy_loss(actor_apply(actor_params, obs), critic_params, temperature, obs, key,
+                        critic_apply=critic_apply, cfg=cfg)
+
+
+def _policy_loss(policy, critic_params, temperature, obs, key, *, critic_apply, cfg):
+    """actor_loss given policy = (mean, log_std) of the policy at obs and a constant temperature."""
+    action, log_pi = sample_tanh_gaussian(*policy, key)
+    q_min = jnp.min(critic_apply(critic_params, obs, action), axis=-1)
     q_sign = -1.0 if cfg.objective == "max" else 1.0
     return jnp.mean(temperature * log_pi + q_sign * q_min), log_pi
 
@@ -195,6 +226,46 @@ def alpha_loss(log_alpha: jax.Array, log_pi: jax.Array, target_entropy: float) -
     Written in log_alpha so its gradient does not shrink as alpha -> 0.
     """
     return -jnp.mean(log_alpha * jax.lax.stop_gradient(log_pi + target_entropy))
+
+
+def fused_losses(
+    params: tuple[Params, Params, jax.Array],
+    target_critic_params: Params,
+    batch: Transition,
+    critic_key: jax.Array,
+    actor_key: jax.Array,
+    *,
+    critic_apply: CriticApply,
+    actor_apply: ActorApply,
+    cfg: SACConfig,
+    target_entropy: float,
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """critic_loss + actor_loss + alpha_loss of params = (actor_params, critic_params, log_alpha), for one grad.
+
+    Stop-gradients give each group exactly the gradient of its own loss: the critic loss sees constant actor
+    outputs and temperature, the actor loss constant critic parameters (the PRE-update critic) and
+    temperature, the alpha loss a constant log_pi (that of the actor loss's sample). The actor runs once, on
+    next_obs and obs stacked on a new leading axis (2B rows; stacking rather than concatenating keeps a batch
+    that is sharded along its first axis sharded the same way). critic_key samples the next action, actor_key
+    the current one, as the separate steps do.
+    Returns (sum of the three, {"critic_loss", "actor_loss", "alpha_loss", "q", "entropy"}).
+    """
+    actor_params, critic_params, log_alpha = params
+    sg = jax.lax.stop_gradient
+    mean, log_std = actor_apply(actor_params, jnp.stack([batch.next_obs, batch.obs]))  # [2, ..., act] each
+    temperature = sg(jnp.exp(log_alpha))
+    c_loss, c_aux = _bellman_loss(
+        critic_params, target_critic_params, (sg(mean[0]), sg(log_std[0])), temperature, batch, critic_key,
+        critic_apply=critic_apply, cfg=cfg,
+    )
+    a_loss, log_pi = _policy_loss(
+        (mean[1], log_std[1]), sg(critic_params), temperature, batch.obs, actor_key,
+        critic_apply=critic_apply, cfg=cfg,
+    )
+    t_loss = alpha_loss(log_alpha, log_pi, target_entropy)  # stop-gradients log_pi itself
+    aux = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss, "q": c_aux["q"],
+           "entropy": -jnp.mean(log_pi)}
+    return c_loss + a_loss + t_loss, aux
 
 
 def polyak(target: Params, online: Params, tau: float) -> Params:
@@ -211,14 +282,20 @@ def make_optimizer(lr: float, grad_clip: float | None) -> optax.GradientTransfor
 def _sgd_step(optimizer, loss_fn, params, opt_state, *args):
     """One optimiser step on loss_fn(params, *args) -> (loss, aux)."""
     (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
+    return *_apply_grads(optimizer, grads, params, opt_state), loss, aux
+
+
+def _apply_grads(optimizer, grads, params, opt_state):
+    """(new params, new optimiser state) after one optimiser step on grads."""
     updates, opt_state = optimizer.update(grads, opt_state, params)
-    return optax.apply_updates(params, updates), opt_state, loss, aux
+    return optax.apply_updates(params, updates), opt_state
 
 
 def make_sac(obs_size: int, action_size: int, cfg: SACConfig) -> SAC:
     """Build the networks, optimisers and pure init/act/update functions of one agent."""
-    actor = Actor(action_size, cfg.hidden)
-    critic = Critics(cfg.critic_hidden, cfg.n_critics, cfg.layer_norm)
+    dtype = jnp.dtype(cfg.compute_dtype)
+    actor = Actor(action_size, cfg.hidden, dtype=dtype)
+    critic = Critics(cfg.critic_hidden, cfg.n_critics, cfg.layer_norm, dtype=dtype)
     actor_opt = make_optimizer(cfg.actor_lr, cfg.grad_clip)
     critic_opt = make_optimizer(cfg.critic_lr, cfg.grad_clip)
     alpha_opt = optax.adam(cfg.alpha_lr)  # a scalar: clipping it would only rescale Adam's step
@@ -270,7 +347,7 @@ def make_sac(obs_size: int, action_size: int, cfg: SACConfig) -> SAC:
         params = (state.actor_params, state.actor_opt_state, state.log_alpha, state.alpha_opt_state)
         return params, {"actor_loss": zero, "alpha_loss": zero, "entropy": zero}
 
-    def update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentState, Metrics]:
+    def separate_update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentState, Metrics]:
         critic_key, actor_key = jax.random.split(key)
         critic_loss_fn = lambda p, *a: critic_loss(p, *a, **nets)
         critic_params, critic_opt_state, c_loss, c_aux = _sgd_step(
@@ -287,6 +364,32 @@ def make_sac(obs_size: int, action_size: int, cfg: SACConfig) -> SAC:
             (actor_params, actor_opt_state, log_alpha, alpha_opt_state), a_metrics = jax.lax.cond(
                 actor_updated, actor_and_alpha_step, skip_actor, *args
             )
+        return finish(
+            state, (actor_params, actor_opt_state, critic_params, critic_opt_state, log_alpha, alpha_opt_state),
+            {"critic_loss": c_loss, "q": c_aux["q"], "actor_updated": actor_updated, **a_metrics},
+        )
+
+    def fused_update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentState, Metrics]:
+        critic_key, actor_key = jax.random.split(key)
+        params = (state.actor_params, state.critic_params, state.log_alpha)
+        (_, aux), (actor_grads, critic_grads, alpha_grad) = jax.value_and_grad(fused_losses, has_aux=True)(
+            params, state.target_critic_params, batch, critic_key, actor_key, **nets, target_entropy=target_entropy
+        )
+        actor_params, actor_opt_state = _apply_grads(
+            actor_opt, actor_grads, state.actor_params, state.actor_opt_state
+        )
+        critic_params, critic_opt_state = _apply_grads(
+            critic_opt, critic_grads, state.critic_params, state.critic_opt_state
+        )
+        log_alpha, alpha_opt_state = _apply_grads(alpha_opt, alpha_grad, state.log_alpha, state.alpha_opt_state)
+        return finish(
+            state, (actor_params, actor_opt_state, critic_params, critic_opt_state, log_alpha, alpha_opt_state),
+            {**aux, "actor_updated": jnp.ones((), jnp.bool_)},
+        )
+
+    def finish(state: AgentState, new: tuple, parts: dict) -> tuple[AgentState, Metrics]:
+        """The new state (with the Polyak target update) and the metrics of either update path."""
+        actor_params, actor_opt_state, critic_params, critic_opt_state, log_alpha, alpha_opt_state = new
         new_state = AgentState(
             actor_params=actor_params,
             critic_params=critic_params,
@@ -298,12 +401,13 @@ def make_sac(obs_size: int, action_size: int, cfg: SACConfig) -> SAC:
             steps=state.steps + 1,
         )
         metrics = {
-            "critic_loss": c_loss,
-            "q_mean": jnp.mean(c_aux["q"]),
+            "critic_loss": parts["critic_loss"],
+            "q_mean": jnp.mean(parts["q"]),
             "temperature": jnp.exp(log_alpha),
-            "actor_updated": actor_updated.astype(jnp.float32),
-            **a_metrics,
+            "actor_updated": parts["actor_updated"].astype(jnp.float32),
+            **{k: parts[k] for k in ("actor_loss", "alpha_loss", "entropy")},
         }
         return new_state, metrics
 
+    update = fused_update if cfg.fused_update else separate_update
     return SAC(init=init, act=act, update=update, actor_apply=actor.apply, critic_apply=critic.apply)

@@ -65,14 +65,18 @@ def main(argv=None):
     p.add_argument("--max-seconds", type=float, default=60.0,
                    help="skip larger batches of a profile once one timing takes longer than this")
     p.add_argument("--impl", default="jax", help="MJX backend: jax or warp")
+    p.add_argument("--warp-contacts-per-env", type=int, default=48,
+                   help="Warp: contact capacity per env; the batch's naconmax is this x the batch size (default 48)")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
     results = {"device": str(jax.devices()[0].device_kind), "platform": platform.platform(),
                "jax": jax.__version__, "task": args.task, "impl": args.impl, "rows": []}
     print(f"device: {results['device']}  task: {args.task}  impl: {args.impl}", flush=True)
     for profile in args.profiles:
-        env = envs.make(args.task, physics=profile, impl=args.impl)
         for batch in args.batch_sizes:
+            # Warp sizes its contact buffer for the whole batch, so each batch size gets its own env.
+            warp = {"warp_naconmax": args.warp_contacts_per_env * batch} if args.impl == "warp" else {}
+            env = envs.make(args.task, physics=profile, impl=args.impl, **warp)
             steps = max(1, min(args.steps, int(args.max_env_steps // batch)))
             row = {"profile": profile, **measure(env, batch, steps)}
             results["rows"].append(row)

@@ -10,6 +10,13 @@ the two critics, Adam lr 3e-4 everywhere, as in DClawTurnFixed):
     step (on the freshly updated critics), temperature step, Polyak target update.
   * `advjax+LN`: the same with `layer_norm=True` (LayerNorm in the critic hidden layers), as the `gpu`
     preset of train.py uses.
+  * `advjax-fused` (and `advjax-fused+LN`): `SACConfig(fused_update=True)`: critic, actor and temperature
+    losses in one `jax.value_and_grad`, the actor run once on next_obs and obs together and updated on the
+    pre-update critics (brax's order), then the three Adam steps and the Polyak update.
+  * `advjax-bf16` (and `advjax-bf16+LN`): `SACConfig(compute_dtype="bfloat16")`: the default update with
+    the networks' Dense (and LayerNorm) layers computing in bfloat16; parameters, network outputs, losses
+    and Adam stay float32.
+  * `advjax-fused-bf16` (and `advjax-fused-bf16+LN`): both options.
   * `brax`: brax's SAC update as `brax.training.agents.sac.train` composes one `sgd_step`: the
     losses of `sac.losses.make_losses` on `sac.networks.make_sac_networks`, each wrapped by
     `brax.training.gradients.gradient_update_fn` (alpha, then critic, then actor on the pre-update critic,
@@ -17,13 +24,15 @@ the two critics, Adam lr 3e-4 everywhere, as in DClawTurnFixed):
     normalisation. By default jitted with `pmap_axis_name=None` (so no gradient `pmean`); `--brax-pmap`
     instead runs it as the trainer does, under a one-device `jax.pmap` with `pmean` over axis "i".
 
+`--variants` picks a subset of the rows (default: all of them), e.g. `--variants advjax-fused-bf16+LN brax`.
+
 Each measurement jits one `lax.scan` of K updates. Every update first samples its batch: B row indices
 from `jax.random.randint` into a fixed pool of random transitions held on the device (`--pool-size` rows,
 default 1M as in the gpu preset's replay buffer), then gathers them, so the buffer sampling of training is
 included. The compile (`jit(...).lower(...).compile()`) is timed apart; one warm-up call is run and not timed;
 then `--repeats` calls are timed with `jax.block_until_ready` and the median is reported. updates/s = K /
 median seconds, samples/s = updates/s * B; "vs brax" is the ratio of a row's updates/s to brax's at the same
-batch size.
+batch size. Each advjax row of the JSON output also records its `sac_overrides` of the SACConfig.
 """
 
 from __future__ import annotations
@@ -68,9 +77,18 @@ def sample_rows(pool: dict, key: jax.Array, batch: int) -> dict:
 
 
 # ---- advjax ----------------------------------------------------------------------------------------------
-def advjax_variant(batch: int, layer_norm: bool):
-    cfg = SACConfig(hidden=HIDDEN, critic_hidden=HIDDEN, layer_norm=layer_norm, actor_lr=LR, critic_lr=LR,
-                    alpha_lr=LR, gamma=GAMMA, batch_size=batch)
+# The SACConfig overrides of every advjax row: each speed option, with and without the critics' LayerNorm.
+_SPEED_OPTIONS = {"": {}, "-fused": {"fused_update": True}, "-bf16": {"compute_dtype": "bfloat16"},
+                  "-fused-bf16": {"fused_update": True, "compute_dtype": "bfloat16"}}
+ADVJAX_VARIANTS = {f"advjax{speed}{ln}": {**options, **({"layer_norm": True} if ln else {})}
+                   for speed, options in _SPEED_OPTIONS.items() for ln in ("", "+LN")}
+VARIANTS = (*ADVJAX_VARIANTS, "brax")
+
+
+def advjax_variant(batch: int, **overrides):
+    """advjax's update at this batch size; `overrides` are SACConfig fields (e.g. layer_norm, fused_update)."""
+    cfg = SACConfig(hidden=HIDDEN, critic_hidden=HIDDEN, actor_lr=LR, critic_lr=LR, alpha_lr=LR, gamma=GAMMA,
+                    batch_size=batch, **overrides)
     sac = make_sac(OBS_SIZE, ACTION_SIZE, cfg)
 
     def to_batch(rows):
@@ -229,8 +247,9 @@ def main(argv=None):
     p.add_argument("--updates", type=int, default=200, help="K: updates per timed call (one lax.scan)")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per measurement; the median is reported")
     p.add_argument("--pool-size", type=int, default=1_000_000, help="rows of the device-resident batch pool")
-    p.add_argument("--impls", nargs="+", default=["advjax", "advjax+LN", "brax"],
-                   choices=["advjax", "advjax+LN", "brax"])
+    p.add_argument("--variants", "--impls", dest="variants", nargs="+", default=list(VARIANTS),
+                   choices=VARIANTS, metavar="VARIANT",
+                   help=f"rows to measure, any of {', '.join(VARIANTS)} (default: all)")
     p.add_argument("--brax-pmap", action="store_true",
                    help="run brax's update under a one-device jax.pmap with gradient pmean, as its trainer does")
     p.add_argument("--out", default=None, help="write the results as JSON here")
@@ -240,7 +259,7 @@ def main(argv=None):
     results = {"benchmark": "sac_updates", "device": dev.device_kind, "platform": dev.platform,
                "host": platform.platform(), "jax": jax.__version__, "obs_size": OBS_SIZE,
                "action_size": ACTION_SIZE, "hidden": list(HIDDEN), "lr": LR, "pool_size": args.pool_size,
-               "brax_pmap": args.brax_pmap, "date": time.strftime("%Y-%m-%d %H:%M:%S"), "rows": []}
+               "brax_pmap": args.brax_pmap, "variants": args.variants, "date": time.strftime("%Y-%m-%d %H:%M:%S"), "rows": []}
     try:
         import brax
 
@@ -252,19 +271,23 @@ def main(argv=None):
     pool = make_pool(args.pool_size, jax.random.key(123))
     for batch in args.batch_sizes:
         rows = []
-        for impl in args.impls:
+        for impl in args.variants:
             if impl == "brax":
                 init, upd = brax_variant(batch, "i" if args.brax_pmap else None)
                 row = measure(impl, init, upd, pool, batch, args.updates, args.repeats, args.brax_pmap)
             else:
-                init, upd = advjax_variant(batch, layer_norm=impl == "advjax+LN")
+                init, upd = advjax_variant(batch, **ADVJAX_VARIANTS[impl])
                 row = measure(impl, init, upd, pool, batch, args.updates, args.repeats)
+                row["sac_overrides"] = ADVJAX_VARIANTS[impl]
             rows.append(row)
-            print(f"batch {batch:6d} {impl:10s}: {row['updates_per_s']:10,.0f} updates/s "
+            print(f"batch {batch:6d} {impl:20s}: {row['updates_per_s']:10,.0f} updates/s "
                   f"{row['samples_per_s']:14,.0f} samples/s (compile {row['compile_s']:.1f} s)", flush=True)
         brax_rate = next((r["updates_per_s"] for r in rows if r["impl"] == "brax"), None)
         for r in rows:
             r["ratio_vs_brax"] = r["updates_per_s"] / brax_rate if brax_rate else None
+        if brax_rate:
+            print("  vs brax: " + ", ".join(f"{r['impl']} {r['ratio_vs_brax']:.2f}x" for r in rows
+                                            if r["impl"] != "brax"), flush=True)
         results["rows"] += rows
         if args.out:
             with open(args.out, "w") as f:

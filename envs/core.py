@@ -123,6 +123,8 @@ def validate_task_config(task: str, cfg, profiles: dict, nonnegative: tuple[str,
         raise ValueError(f"{task}: unknown physics profile {cfg.physics!r}; choose one of {', '.join(profiles)}")
     if cfg.impl not in ("jax", "warp"):
         raise ValueError(f"{task}: impl must be 'jax' or 'warp', got {cfg.impl!r}")
+    if cfg.warp_naconmax is not None and not (isinstance(cfg.warp_naconmax, int) and cfg.warp_naconmax > 0):
+        raise ValueError(f"{task}: warp_naconmax must be a positive int or None, got {cfg.warp_naconmax!r}")
     if cfg.episode_length < 1:
         raise ValueError(f"{task}: episode_length must be >= 1, got {cfg.episode_length}")
     for name in nonnegative:
@@ -139,3 +141,14 @@ def check_overrides(name: str, config_cls, overrides: dict) -> None:
         raise ValueError(
             f"{name}: unknown option(s) {', '.join(unknown)}; known options are {', '.join(sorted(known))}"
         )
+
+
+def template_data(mj_model, cfg):
+    """The mjx.Data every reset starts from, built once from the MjModel outside any trace (MJX's Warp
+    backend accepts nothing else). Under Warp, cfg.warp_naconmax is the contact capacity shared by the
+    whole batch of envs (mujoco_warp's naconmax); its default, one env's worth, overflows in a batch and
+    contacts are then dropped (mujoco_warp prints "broadphase overflow")."""
+    from mujoco import mjx
+
+    extra = {"naconmax": cfg.warp_naconmax} if cfg.impl == "warp" and cfg.warp_naconmax else {}
+    return mjx.make_data(mj_model, impl=cfg.impl, **extra)

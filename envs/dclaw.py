@@ -20,8 +20,8 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import (PhysicsProfile, State, load_task_model, physics_step, reset_state, validate_task_config,
-                        wrap_angle)
+from envs.core import (PhysicsProfile, State, load_task_model, physics_step, reset_state, template_data,
+                        validate_task_config, wrap_angle)
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "dclaw_turn.xml")
 
@@ -53,6 +53,7 @@ class DClawTurnConfig:
 
     physics: str = "fast"  # named physics profile, a key of PROFILES
     impl: str = "jax"  # MJX backend: "jax" (CPU and GPU) or "warp" (GPU, needs mujoco-warp)
+    warp_naconmax: int | None = None  # Warp only: contacts of the whole batch (~48 x num_envs); see template_data
     episode_length: int = 40  # env steps before truncation (4 s at 10 Hz)
     target_angle: float = math.pi  # valve target in rad; the valve starts at 0
     success_threshold: float = 0.1  # rad: success when |wrapped error| is below this
@@ -116,6 +117,7 @@ class DClawTurnFixed:
         self._range_low = np.array([mj_model.jnt_range[j][0] for j in jnt])
         self._range_high = np.array([mj_model.jnt_range[j][1] for j in jnt])
         self.mjx_model = mjx.put_model(mj_model, impl=config.impl)
+        self._data0 = template_data(mj_model, config)
         qpos0 = np.zeros(mj_model.nq)
         qpos0[self.claw_qpos] = RESET_POSE
         self._qpos0 = qpos0
@@ -169,7 +171,7 @@ class DClawTurnFixed:
         """The deterministic reset: claw at RESET_POSE at rest, valve at 0, target at pi."""
         params = self.default_params() if params is None else params
         model = self.model_with(params)
-        data = mjx.make_data(model).replace(qpos=jnp.asarray(self._qpos0, jnp.float32))
+        data = self._data0.replace(qpos=jnp.asarray(self._qpos0, jnp.float32))
         data = data.replace(ctrl=jnp.asarray(RESET_POSE, jnp.float32))
         data = mjx.forward(model, data)
         zeros = jnp.zeros(self.action_size, jnp.float32)

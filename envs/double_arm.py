@@ -42,7 +42,8 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import PhysicsProfile, State, load_task_model, physics_step, reset_state, validate_task_config
+from envs.core import (PhysicsProfile, State, load_task_model, physics_step, reset_state, template_data,
+                       validate_task_config)
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "double_arm_pick.xml")
 
@@ -81,6 +82,7 @@ class DoubleArmConfig:
 
     physics: str = "fast"  # named physics profile, a key of PROFILES
     impl: str = "jax"  # MJX backend: "jax" (CPU and GPU) or "warp" (GPU, needs mujoco-warp)
+    warp_naconmax: int | None = None  # Warp only: contacts of the whole batch (~48 x num_envs); see template_data
     episode_length: int = 50  # env steps before truncation (2 s at 25 Hz)
     distance_threshold: float = 0.05  # m: success when the block is this close to the goal
     obj_range: float = 0.15  # m: block start uniform within +-obj_range (x, y) of the working centre
@@ -224,6 +226,7 @@ class DoubleArmPick:
         self._low = np.asarray(config.workspace_low, np.float64)
         self._high = np.asarray(config.workspace_high, np.float64)
         self.mjx_model = mjx.put_model(base, impl=config.impl)
+        self._data0 = template_data(base, config)
         # Plain MuJoCo model with the config's parameters written in: the reference for `c_step`.
         self.mj_model = load_task_model(self.name, XML_PATH, self.profile, CONTROL_DT)
         self._write_params_c(self.mj_model, config.block_mass_scale, config.friction)
@@ -280,7 +283,7 @@ class DoubleArmPick:
         qpos = jnp.asarray(self._qpos0, jnp.float32)
         qpos = qpos.at[self._block_q : self._block_q + 2].set(block_xy)
         ctrl = jnp.full((model.nu,), FINGER_OPEN, jnp.float32)
-        data = mjx.make_data(model).replace(
+        data = self._data0.replace(
             qpos=qpos,
             ctrl=ctrl,
             mocap_pos=jnp.asarray(self.start_grip[np.argsort(self._mocap)], jnp.float32),

@@ -197,6 +197,10 @@ def test_bad_names_fail_with_one_line_errors():
         envs.make("DClawTurnFixed", physics="exact")
     with pytest.raises(ValueError, match="friction"):
         envs.make("DClawTurnFixed", friction=float("nan"))
+    with pytest.raises(ValueError, match="impl must be"):
+        envs.make("DClawTurnFixed", impl="cuda")
+    with pytest.raises(ValueError, match="warp_naconmax"):
+        envs.make("DClawTurnFixed", warp_naconmax=0)
 
 
 def test_fast_profile_stays_close_to_faithful(fast, faithful):

@@ -78,6 +78,25 @@ def test_bad_input_one_line_errors(tiny_run, tmp_path, capsys):
     assert "not a run directory" in _error(capsys, [str(tmp_path)])
 
 
+def test_run_copied_without_checkpoints_evaluates_its_exports(tiny_run, tmp_path, capsys):
+    import shutil
+
+    copy = str(tmp_path / "exports_only")
+    shutil.copytree(tiny_run, copy, ignore=shutil.ignore_patterns("checkpoints"))
+    args = ["--episodes", "8", "--alphas", "0.8", "--sources", "random,adversary"]
+    full, exports = (str(tmp_path / name / "t.json") for name in ("full", "exports"))
+    assert evaluate.main([tiny_run, *args, "--out", full]) == 0
+    assert evaluate.main([copy, *args, "--out", exports]) == 0
+    a, b = json.load(open(full))[0], json.load(open(exports))[0]
+    # Its own exported adversary attacks it, as the checkpoint's adversary does: the same episodes.
+    for source in ("random", "adversary"):
+        assert b[source]["return"] == pytest.approx(a[source]["return"], abs=1e-3)
+    os.remove(os.path.join(copy, "policy_protagonist.npz"))
+    assert "neither checkpoints nor a policy export" in _error(capsys, [copy])
+    os.makedirs(os.path.join(copy, "checkpoints"))
+    assert "no checkpoint" in _error(capsys, [copy])
+
+
 # ---- --video, --sim2sim and the two-arm figure: random-initialised actors exported as policies ----------------
 # MJX compiles dominate (each source costs one compile of the table, one of the video recorder and one of the
 # sim-to-sim MJX step): one DClawTurnFixed call with one source runs videos and sim-to-sim end to end; the

@@ -26,7 +26,11 @@ from advjax.sac import (
     alpha_loss,
     critic_loss,
     critic_target,
+    fused_losses,
+    make_optimizer,
     make_sac,
+    polyak,
+    resolve_target_entropy,
 )
 
 OBS, ACT, B = 3, 2, 8
@@ -340,6 +344,178 @@ def test_delayed_actor_and_polyak(delayed, tiny):
     assert int(state.steps) == 3 and state.steps.dtype == jnp.int32
 
 
+# ---------------------------------------------------------------- fused update
+
+
+def _separate_reference(sac, cfg, state, batch, key):
+    """What fused_update must equal, as three separate value_and_grad steps from the public pieces.
+
+    Same keys as the update; the actor step is taken on the PRE-update critic, the alpha step with its log_pi.
+    Returns (new state, (actor grads, critic grads, log_alpha grad)).
+    """
+    critic_key, actor_key = jax.random.split(key)
+    kw = dict(critic_apply=sac.critic_apply, actor_apply=sac.actor_apply, cfg=cfg)
+    _, g_critic = jax.value_and_grad(critic_loss, has_aux=True)(
+        state.critic_params, state.target_critic_params, state.actor_params, state.log_alpha, batch, critic_key, **kw
+    )
+    (_, log_pi), g_actor = jax.value_and_grad(actor_loss, has_aux=True)(
+        state.actor_params, state.critic_params, state.log_alpha, batch.obs, actor_key, **kw
+    )
+    _, g_alpha = jax.value_and_grad(alpha_loss)(state.log_alpha, log_pi, resolve_target_entropy(cfg, ACT))
+
+    def step(lr, clip, grads, params, opt_state):
+        updates, opt_state = make_optimizer(lr, clip).update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state
+
+    actor_params, actor_opt_state = step(cfg.actor_lr, cfg.grad_clip, g_actor, state.actor_params, state.actor_opt_state)
+    critic_params, critic_opt_state = step(
+        cfg.critic_lr, cfg.grad_clip, g_critic, state.critic_params, state.critic_opt_state
+    )
+    log_alpha, alpha_opt_state = step(cfg.alpha_lr, None, g_alpha, state.log_alpha, state.alpha_opt_state)
+    new = state.replace(
+        actor_params=actor_params, actor_opt_state=actor_opt_state, critic_params=critic_params,
+        critic_opt_state=critic_opt_state, log_alpha=log_alpha, alpha_opt_state=alpha_opt_state,
+        target_critic_params=polyak(state.target_critic_params, critic_params, cfg.tau), steps=state.steps + 1,
+    )
+    return new, (g_actor, g_critic, g_alpha)
+
+
+def _assert_trees_close(got, want, rtol=1e-5, atol=1e-6):
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_allclose(g, w, rtol=rtol, atol=atol)
+
+
+@pytest.fixture(scope="module", params=["max", "min_literal"])
+def fused_and_reference(request, tiny):
+    """Two fused updates and their reference from a state whose target and temperature differ from init."""
+    cfg = dataclasses.replace(TINY, fused_update=True, objective=request.param, tau=0.1)
+    sac = make_sac(OBS, ACT, cfg)
+    state = tiny[1].replace(
+        target_critic_params=jax.tree.map(lambda x: 1.5 * x, tiny[1].critic_params), log_alpha=jnp.log(0.3)
+    )
+    batches = [_random_batch(jax.random.key(40 + i)) for i in range(2)]
+    keys = [jax.random.key(50 + i) for i in range(2)]
+
+    @jax.jit
+    def run(state):
+        ref, fused, out = state, state, []
+        for batch, key in zip(batches, keys):  # two steps, so the second Adam step depends on gradient sizes
+            grads_fused = jax.grad(fused_losses, has_aux=True)(
+                (fused.actor_params, fused.critic_params, fused.log_alpha), fused.target_critic_params, batch,
+                *jax.random.split(key), critic_apply=sac.critic_apply, actor_apply=sac.actor_apply, cfg=cfg,
+                target_entropy=resolve_target_entropy(cfg, ACT),
+            )[0]
+            ref, grads_ref = _separate_reference(sac, cfg, ref, batch, key)
+            fused, metrics = sac.update(fused, batch, key)
+            out.append((grads_fused, grads_ref, metrics))
+        return ref, fused, out
+
+    return jax.device_get(run(state))
+
+
+def test_fused_update_equals_three_separate_steps(fused_and_reference):
+    ref, fused, steps = fused_and_reference
+    for grads_fused, grads_ref, metrics in steps:
+        # Each parameter group gets exactly the gradient of its own loss.
+        _assert_trees_close(grads_fused, grads_ref)
+        assert set(metrics) == {"critic_loss", "q_mean", "temperature", "actor_updated", "actor_loss",
+                                "alpha_loss", "entropy"}
+        assert all(np.isfinite(v) for v in metrics.values()) and metrics["actor_updated"] == 1.0
+    for name in ("actor_params", "critic_params", "target_critic_params", "log_alpha",
+                 "actor_opt_state", "critic_opt_state", "alpha_opt_state"):
+        _assert_trees_close(getattr(fused, name), getattr(ref, name))
+    assert int(fused.steps) == 2
+    np.testing.assert_allclose(steps[-1][2]["temperature"], np.exp(ref.log_alpha), rtol=1e-6)
+
+
+def test_fused_update_differs_from_the_default_order(tiny):
+    """Default: actor on the freshly updated critic; fused: actor on the pre-update critic."""
+    cfg = dataclasses.replace(TINY, critic_lr=0.05)  # a large critic step, so the two critics differ clearly
+    default, fused = make_sac(OBS, ACT, cfg), make_sac(OBS, ACT, dataclasses.replace(cfg, fused_update=True))
+    batch, key = _random_batch(jax.random.key(60)), jax.random.key(61)
+    kw = dict(critic_apply=default.critic_apply, actor_apply=default.actor_apply, cfg=cfg)
+
+    @jax.jit
+    def run(state):
+        for i in range(3):  # warm Adam up, so an update's size depends on its gradient, not just its sign
+            state, _ = default.update(state, _random_batch(jax.random.key(62 + i)), jax.random.key(65 + i))
+        new_default, m_default = default.update(state, batch, key)
+        new_fused, m_fused = fused.update(state, batch, key)
+        actor_key = jax.random.split(key)[1]
+        loss_on = lambda critic: actor_loss(state.actor_params, critic, state.log_alpha, batch.obs, actor_key, **kw)[0]
+        return state, new_default, m_default, new_fused, m_fused, loss_on(state.critic_params), loss_on(
+            new_default.critic_params
+        )
+
+    state, new_default, m_default, new_fused, m_fused, loss_pre, loss_post = jax.device_get(run(tiny[1]))
+    # The critic step is the same computation in both paths.
+    _assert_trees_close(new_fused.critic_params, new_default.critic_params)
+    np.testing.assert_allclose(m_fused["critic_loss"], m_default["critic_loss"], rtol=1e-5)
+    # The actor losses are those on the pre- and post-update critic, which differ.
+    np.testing.assert_allclose(m_fused["actor_loss"], loss_pre, rtol=1e-5)
+    np.testing.assert_allclose(m_default["actor_loss"], loss_post, rtol=1e-5)
+    assert abs(loss_pre - loss_post) > 1e-3, (loss_pre, loss_post)
+    # And so do the actor steps.
+    step = lambda new: np.concatenate([np.ravel(n - o) for n, o in zip(
+        jax.tree.leaves(new.actor_params), jax.tree.leaves(state.actor_params))])
+    d_default, d_fused = step(new_default), step(new_fused)
+    assert np.linalg.norm(d_default - d_fused) > 1e-2 * np.linalg.norm(d_default)
+
+
+# ---------------------------------------------------------------- bfloat16 compute
+
+
+@pytest.fixture(scope="module")
+def bf16(tiny):
+    sac = make_sac(OBS, ACT, dataclasses.replace(TINY, compute_dtype="bfloat16"))
+    return sac, jax.jit(sac.init)(jax.random.key(0))
+
+
+def test_bfloat16_keeps_float32_params_and_outputs(bf16, tiny):
+    (sac16, state16), (sac32, state32) = bf16, tiny
+    # One parameter (and optimiser-state) tree for both: same names, shapes, float32 dtypes, even same values.
+    assert jax.tree.structure(state16) == jax.tree.structure(state32)
+    for a, b in zip(jax.tree.leaves(state16), jax.tree.leaves(state32)):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+    assert {x.dtype for x in jax.tree.leaves((state16.actor_params, state16.critic_params))} == {jnp.dtype("float32")}
+
+    obs = jax.random.normal(jax.random.key(70), (64, OBS))
+
+    @jax.jit
+    def outputs(params):  # the bf16 networks on the float32 agent's parameters, and the float32 ones
+        action = sac32.act(params.actor_params, obs, jax.random.key(71))
+        return [(s.act(params.actor_params, obs, jax.random.key(71)), *s.actor_apply(params.actor_params, obs),
+                 s.critic_apply(params.critic_params, obs, action)) for s in (sac16, sac32)]
+
+    got, want = jax.device_get(outputs(state32))
+    for g, w in zip(got, want):  # action, mean, log_std, Q
+        assert g.dtype == np.float32 and g.shape == w.shape
+        scale = max(1.0, float(np.max(np.abs(w))))
+        np.testing.assert_allclose(g, w, atol=0.05 * scale)
+    assert not np.array_equal(got[3], want[3]), "the bf16 critic computed exactly in float32"
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_bfloat16_update_is_finite(fused):
+    cfg = dataclasses.replace(TINY, compute_dtype="bfloat16", layer_norm=True, fused_update=fused)
+    sac = make_sac(OBS, ACT, cfg)
+
+    @jax.jit
+    def run(key):
+        state = sac.init(key)
+        new, metrics = sac.update(state, _random_batch(jax.random.key(80)), jax.random.key(81))
+        return state, new, metrics
+
+    state, new, metrics = jax.device_get(run(jax.random.key(0)))
+    for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(state)):
+        assert a.dtype == b.dtype and np.all(np.isfinite(a))
+    assert not np.array_equal(new.actor_params["params"]["Dense_0"]["kernel"],
+                              state.actor_params["params"]["Dense_0"]["kernel"])
+    assert all(np.isfinite(v) and v.dtype == np.float32 for v in metrics.values())
+
+
 # ---------------------------------------------------------------- learning
 
 
@@ -411,11 +587,19 @@ def test_sac_learns_a_continuous_bandit(bandit_errors):
         ("hidden", (16, 0), "hidden"),
         ("n_critics", 0, "n_critics"),
         ("target_entropy", float("nan"), "target_entropy"),
+        ("compute_dtype", "float16", "compute_dtype"),
+        ("fused_update", 1, "fused_update"),
     ],
 )
 def test_config_validation(field, value, message):
     with pytest.raises(ValueError, match=message):
         SACConfig(**{field: value})
+
+
+def test_fused_update_rejects_a_delayed_actor():
+    with pytest.raises(ValueError, match="fused_update=True .* actor_delay=1, got actor_delay=2"):
+        SACConfig(fused_update=True, actor_delay=2)
+    assert SACConfig(fused_update=True).actor_delay == 1
 
 
 def test_config_defaults_are_valid():

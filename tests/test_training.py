@@ -250,6 +250,23 @@ def test_fresh_adversary_exploits_frozen_protagonist_beyond_noise(learned):
     assert "alpha=0.5" in table and "| 2 |" in table
 
 
+def test_one_exploiter_serves_several_protagonists_with_one_compile(learned):
+    from advjax.exploit import ExploitBudget, Exploiter, exploitability
+
+    cfg, ts, env = learned["sac"]
+    _, ts_adv, _ = learned["adv-sac"]
+    budget = ExploitBudget(iterations=2, num_envs=8, updates_per_rollout=4, batch_size=32, hidden=(16, 16))
+    exploiter = Exploiter(env, cfg, budget, episodes=16)
+    pros = [ts.pro.actor_params, ts_adv.pro.actor_params]
+    shared = [exploiter(p, [0.5], [0, 1]) for p in pros]
+    # The protagonist is an argument, not a constant baked into the program: one compile serves both.
+    assert exploiter._train._cache_size() == 1 and exploiter._under._cache_size() == 1
+    for p, res in zip(pros, shared):
+        alone = exploitability(env, cfg, p, [0.5], [0, 1], budget, episodes=16)
+        assert res["members"] == alone["members"] and res["per_alpha"] == alone["per_alpha"]
+    assert shared[0]["members"] != shared[1]["members"]  # two protagonists, two outcomes
+
+
 # ---- command line ------------------------------------------------------------------------------------------
 def _error(capsys, argv, code):
     assert train_cli.main(argv) == code
