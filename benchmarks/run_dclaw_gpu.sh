@@ -7,6 +7,7 @@
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh pop     # D'Claw populations of SEEDS seeds (Adv-SAC alpha 0.6; SAC)
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh popeval # Table I over the populations' seeds; exploitability
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh warp    # raw env throughput, MJX's Warp backend next to JAX's
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh updates # SAC update variants (fused, bfloat16) and brax, scan unroll 1 and 4
 # Environment: ALGOS (default "adv-sac sac"), TRAIN_LIMIT seconds per run (default 140), EVAL=0 skips evaluation,
 # SEEDS (default 3), PICK_ITERATIONS (default: the preset's).
 set -u -o pipefail
@@ -68,6 +69,12 @@ if [ "$1" = warp ]; then  # the same env, both MJX backends, same batches, one c
       --batch-sizes 1024 8192 --steps 10 --max-seconds 20 --out "$OUT/warp_double_arm_$impl.json" 2>&1 | log warp
     timeout 120 python3 benchmarks/env_throughput.py --profiles fast --impl $impl --batch-sizes 1024 8192 32768 \
       --steps 10 --max-seconds 20 --out "$OUT/warp_dclaw_$impl.json" 2>&1 | log warp
+  done
+fi
+if [ "$1" = updates ]; then  # every variant and brax at the same unroll, two unrolls, one card
+  for u in 1 4; do
+    timeout 250 python3 benchmarks/sac_updates.py --batch-sizes 256 1024 4096 16384 --updates 200 --repeats 3 --unroll $u \
+      --variants advjax advjax+LN advjax-fused advjax-fused-bf16 advjax-bf16 brax --out "$OUT/sac_updates_unroll$u.json" 2>&1 | log updates
   done
 fi
 if [ "$1" = perf ]; then

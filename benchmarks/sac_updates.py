@@ -26,7 +26,7 @@ the two critics, Adam lr 3e-4 everywhere, as in DClawTurnFixed):
 
 `--variants` picks a subset of the rows (default: all of them), e.g. `--variants advjax-fused-bf16+LN brax`.
 
-Each measurement jits one `lax.scan` of K updates. Every update first samples its batch: B row indices
+Each measurement jits one `lax.scan` of K updates (`--unroll` of them per loop iteration, for every row alike). Every update first samples its batch: B row indices
 from `jax.random.randint` into a fixed pool of random transitions held on the device (`--pool-size` rows,
 default 1M as in the gpu preset's replay buffer), then gathers them, so the buffer sampling of training is
 included. The compile (`jit(...).lower(...).compile()`) is timed apart; one warm-up call is run and not timed;
@@ -181,21 +181,22 @@ def brax_variant(batch: int, pmap_axis_name: str | None):
 
 
 # ---- measurement -----------------------------------------------------------------------------------------
-def scanned(one_update, k_updates: int):
-    """(state, pool, key) -> (state, mean critic loss) after K sampled updates, one XLA program."""
+def scanned(one_update, k_updates: int, unroll: int = 1):
+    """(state, pool, key) -> (state, mean critic loss) after K sampled updates, one XLA program; `unroll`
+    updates per loop iteration (the same updates, fewer trips through the device loop)."""
 
     def run(state, pool, key):
         def body(s, k):
             return one_update(s, pool, k)
 
-        state, losses = jax.lax.scan(body, state, jax.random.split(key, k_updates))
+        state, losses = jax.lax.scan(body, state, jax.random.split(key, k_updates), unroll=unroll)
         return state, jnp.mean(losses)
 
     return run
 
 
-def measure(name, init, one_update, pool, batch, k_updates, repeats, pmap_one_device=False):
-    run = scanned(one_update, k_updates)
+def measure(name, init, one_update, pool, batch, k_updates, repeats, pmap_one_device=False, unroll=1):
+    run = scanned(one_update, k_updates, unroll)
     state = jax.jit(init)(jax.random.key(0))
     key = jax.random.key(1)
     if pmap_one_device:  # as brax's trainer: a leading device axis of 1, pmean over "i"
@@ -245,6 +246,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--batch-sizes", nargs="+", type=int, default=[256, 1024, 4096, 16384])
     p.add_argument("--updates", type=int, default=200, help="K: updates per timed call (one lax.scan)")
+    p.add_argument("--unroll", type=int, default=1,
+                   help="updates per iteration of that scan, for every variant (lax.scan's unroll; default 1)")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per measurement; the median is reported")
     p.add_argument("--pool-size", type=int, default=1_000_000, help="rows of the device-resident batch pool")
     p.add_argument("--variants", "--impls", dest="variants", nargs="+", default=list(VARIANTS),
@@ -254,12 +257,14 @@ def main(argv=None):
                    help="run brax's update under a one-device jax.pmap with gradient pmean, as its trainer does")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
+    if args.unroll < 1 or args.updates % args.unroll:
+        p.error(f"--unroll must be >= 1 and divide --updates ({args.updates}), got {args.unroll}")
 
     dev = jax.devices()[0]
     results = {"benchmark": "sac_updates", "device": dev.device_kind, "platform": dev.platform,
                "host": platform.platform(), "jax": jax.__version__, "obs_size": OBS_SIZE,
                "action_size": ACTION_SIZE, "hidden": list(HIDDEN), "lr": LR, "pool_size": args.pool_size,
-               "brax_pmap": args.brax_pmap, "variants": args.variants, "date": time.strftime("%Y-%m-%d %H:%M:%S"), "rows": []}
+               "brax_pmap": args.brax_pmap, "unroll": args.unroll, "variants": args.variants, "date": time.strftime("%Y-%m-%d %H:%M:%S"), "rows": []}
     try:
         import brax
 
@@ -267,17 +272,17 @@ def main(argv=None):
     except Exception:  # noqa: BLE001
         pass
     print(f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}, pool {args.pool_size:,} rows, "
-          f"K={args.updates}, repeats={args.repeats}", flush=True)
+          f"K={args.updates}, unroll={args.unroll}, repeats={args.repeats}", flush=True)
     pool = make_pool(args.pool_size, jax.random.key(123))
     for batch in args.batch_sizes:
         rows = []
         for impl in args.variants:
             if impl == "brax":
                 init, upd = brax_variant(batch, "i" if args.brax_pmap else None)
-                row = measure(impl, init, upd, pool, batch, args.updates, args.repeats, args.brax_pmap)
+                row = measure(impl, init, upd, pool, batch, args.updates, args.repeats, args.brax_pmap, args.unroll)
             else:
                 init, upd = advjax_variant(batch, **ADVJAX_VARIANTS[impl])
-                row = measure(impl, init, upd, pool, batch, args.updates, args.repeats)
+                row = measure(impl, init, upd, pool, batch, args.updates, args.repeats, unroll=args.unroll)
                 row["sac_overrides"] = ADVJAX_VARIANTS[impl]
             rows.append(row)
             print(f"batch {batch:6d} {impl:20s}: {row['updates_per_s']:10,.0f} updates/s "
