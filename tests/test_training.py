@@ -286,6 +286,19 @@ def test_cli_bad_input_fails_fast_with_one_line(capsys, tmp_path):
     assert not os.path.exists(tmp_path / "x")
 
 
+def test_cli_update_path_flags_reach_both_agents_and_the_adversary_lr_preset():
+    cfg = train_cli.build_config(train_cli.parse_args(["--fused-update", "--compute-dtype", "bfloat16"]))
+    for agent in (cfg.protagonist, cfg.adversary):
+        assert agent.fused_update and agent.compute_dtype == "bfloat16"
+    plain = train_cli.build_config(train_cli.parse_args([]))
+    assert not plain.protagonist.fused_update and plain.adversary.compute_dtype == "float32"
+    pick = train_cli.build_config(train_cli.parse_args(["--task", "DoubleArmPick", "--preset", "gpu"]))
+    assert pick.adversary.actor_lr == pick.adversary.critic_lr == 1e-4 and pick.protagonist.actor_lr == 1e-3
+    faster = train_cli.build_config(train_cli.parse_args(["--task", "DoubleArmPick", "--preset", "gpu",
+                                                          "--adversary-lr", "3e-4"]))
+    assert faster.adversary.critic_lr == 3e-4
+
+
 def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, tmp_path):
     d = str(tmp_path / "run")
     args = ["--task", "PointReach", "--iterations", "2", "--num-envs", "8", "--out", d, "--quiet"]
@@ -293,6 +306,9 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
     capsys.readouterr()
     err = _error(capsys, ["--resume", d, "--num-envs", "16"], 2)
     assert "num_envs" in err
+    # The agents' update-path flags are part of the config: asking for another on resume is refused.
+    assert "protagonist" in _error(capsys, ["--resume", d, "--compute-dtype", "bfloat16"], 2)
+    assert "protagonist" in _error(capsys, ["--resume", d, "--fused-update"], 2)
     with open(os.path.join(d, "config.json")) as f:
         saved = json.load(f)
     # A checkpoint whose shapes do not match the config is refused, and the files are left untouched.
