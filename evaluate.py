@@ -403,7 +403,9 @@ def main(argv=None):
     args = p.parse_args(argv)
     try:
         from advjax import disturbance
-        from advjax.evaluation import evaluate_policies, format_table, make_evaluator
+        from advjax.evaluation import (aggregate_seeds, evaluate_policies, format_seed_table, format_table,
+                                       make_evaluator)
+        from advjax.exploit import format_exploit_table
 
         alphas = parse_floats(args.alphas, "--alphas")
         if any(a < 0 or a != a for a in alphas):
@@ -538,12 +540,13 @@ def main(argv=None):
             if args.exploit:
                 from advjax.exploit import Exploiter
 
-                if ev_key not in exploiters:
+                x_key = ev_key[0]  # fresh adversaries sample and act greedily whatever --deterministic-adversary
+                if x_key not in exploiters:
                     try:
-                        exploiters[ev_key] = Exploiter(env, cfg, exploit_budget, args.episodes)
+                        exploiters[x_key] = Exploiter(env, cfg, exploit_budget, args.episodes)
                     except ValueError as e:
                         raise UsageError(f"--exploit: {path}: {e}") from None
-                res["exploit"] = exploiters[ev_key](pro.actor_params, exploit_alphas, list(range(args.exploit_seeds)),
+                res["exploit"] = exploiters[x_key](pro.actor_params, exploit_alphas, list(range(args.exploit_seeds)),
                                                     eval_seed=args.seed, log=print)
             if args.video:
                 written = write_videos(args, env, cfg, pro, adv_params, stats, run_sources, adv_det, labels)
@@ -559,23 +562,16 @@ def main(argv=None):
             if "sim2sim" in res:
                 print(format_sim2sim(res["sim2sim"]))
             if "exploit" in res:
-                from advjax.exploit import format_exploit_table
-
                 print(format_exploit_table(res["exploit"], cfg.algo))
+            seed_groups = aggregate_seeds(results)
             if args.out:  # after every policy: an evaluation cut short keeps the policies it finished
-                from advjax.evaluation import aggregate_seeds
-
-                write_tables(args.out, results, aggregate_seeds(results), two_arms)
-        from advjax.evaluation import aggregate_seeds, format_seed_table
-
-        seed_groups = aggregate_seeds(results)
+                write_tables(args.out, results, seed_groups, two_arms)
         for group in seed_groups:
             print(f"## mean and spread over seeds {group['seeds']}")
             print(format_seed_table(group, "success_once"))
         if two_arms:
             print(format_two_arm(two_arms))
-        if args.out:
-            write_tables(args.out, results, seed_groups, two_arms)
+        if args.out:  # the tables were written after the last policy
             out_dir = os.path.dirname(os.path.abspath(args.out))
             write_figures(out_dir, sweeps, valves, mismatches, two_arms)
     except UsageError as e:

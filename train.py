@@ -140,7 +140,7 @@ def build_config(args):
     sac.update(per_task.pop("sac", {}))
     adversary_sac = per_task.pop("adversary_sac", {})  # the adversary's own values, over the shared ones
     preset.update(TASK_DEFAULTS.get(task, {}), **per_task)
-    for name in ("batch_size", "fused_update", "compute_dtype"):
+    for name in _AGENT_FLAGS:
         if getattr(args, name) is not None:
             sac[name] = getattr(args, name)
     alphas = parse_alphas(args.alpha)
@@ -213,7 +213,7 @@ def resumed_config(args):
     given = {k: v for k, v in vars(args).items() if v is not None and k in _CONFIG_FLAGS}
     if "alpha" in given:
         given["alpha"] = parse_alphas(args.alpha)[0]
-    agent_flags = [f for f in ("batch_size", "fused_update", "compute_dtype") if getattr(args, f) is not None]
+    agent_flags = [f for f in _AGENT_FLAGS if getattr(args, f) is not None]
     if given or agent_flags or args.adversary_lr is not None:
         requested = build_config(args)
         bad = checkpoint.incompatible_fields(saved, requested)
@@ -235,6 +235,8 @@ def resumed_config(args):
 
 _CONFIG_FLAGS = ("task", "algo", "alpha", "seed", "num_envs", "updates_per_rollout", "buffer_capacity",
                  "physics", "adversary_objective", "n_step", "schedule", "her_k", "normalize_obs")
+# Flags that set a field of both agents' SACConfig.
+_AGENT_FLAGS = ("batch_size", "fused_update", "compute_dtype")
 
 
 def format_line(m: dict, steps_per_s: float, episode_length: int) -> str:

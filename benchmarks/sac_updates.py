@@ -26,13 +26,14 @@ the two critics, Adam lr 3e-4 everywhere, as in DClawTurnFixed):
 
 `--variants` picks a subset of the rows (default: all of them), e.g. `--variants advjax-fused-bf16+LN brax`.
 
-Each measurement jits one `lax.scan` of K updates (`--unroll` of them per loop iteration, for every row alike). Every update first samples its batch: B row indices
-from `jax.random.randint` into a fixed pool of random transitions held on the device (`--pool-size` rows,
-default 1M as in the gpu preset's replay buffer), then gathers them, so the buffer sampling of training is
-included. The compile (`jit(...).lower(...).compile()`) is timed apart; one warm-up call is run and not timed;
-then `--repeats` calls are timed with `jax.block_until_ready` and the median is reported. updates/s = K /
-median seconds, samples/s = updates/s * B; "vs brax" is the ratio of a row's updates/s to brax's at the same
-batch size. Each advjax row of the JSON output also records its `sac_overrides` of the SACConfig.
+Each measurement jits one `lax.scan` of K updates (`--unroll` of them per loop iteration, for every row
+alike). Every update first samples its batch: B row indices from `jax.random.randint` into a fixed pool of
+random transitions held on the device (`--pool-size` rows, default 1M as in the gpu preset's replay buffer),
+then gathers them, so the buffer sampling of training is included. The compile
+(`jit(...).lower(...).compile()`) is timed apart; one warm-up call is run and not timed; then `--repeats`
+calls are timed with `jax.block_until_ready` and the median is reported. updates/s = K / median seconds,
+samples/s = updates/s * B; "vs brax" is the ratio of a row's updates/s to brax's at the same batch size. Each
+advjax row of the JSON output also records its `sac_overrides` of the SACConfig.
 """
 
 from __future__ import annotations
@@ -264,7 +265,8 @@ def main(argv=None):
     results = {"benchmark": "sac_updates", "device": dev.device_kind, "platform": dev.platform,
                "host": platform.platform(), "jax": jax.__version__, "obs_size": OBS_SIZE,
                "action_size": ACTION_SIZE, "hidden": list(HIDDEN), "lr": LR, "pool_size": args.pool_size,
-               "brax_pmap": args.brax_pmap, "unroll": args.unroll, "variants": args.variants, "date": time.strftime("%Y-%m-%d %H:%M:%S"), "rows": []}
+               "brax_pmap": args.brax_pmap, "unroll": args.unroll, "variants": args.variants,
+               "date": time.strftime("%Y-%m-%d %H:%M:%S"), "rows": []}
     try:
         import brax
 
