@@ -118,6 +118,11 @@ def parse_args(argv):
     p.add_argument("--quiet", action="store_true", help="print only the final summary")
     p.add_argument("--devices", type=int, default=None,
                    help="spread envs, replay and batches over the first N devices (default: all of them)")
+    p.add_argument("--impl", default="jax", choices=("jax", "warp"),
+                   help="MJX backend of the physics: jax (default; CPU and GPU) or warp (CUDA GPUs with "
+                        "mujoco-warp installed); a choice of this invocation, not of the run's config")
+    p.add_argument("--warp-contacts-per-env", type=int, default=48, metavar="N",
+                   help="with --impl warp: contact capacity per env (default 48); Warp drops contacts past it")
     p.add_argument("--distributed", action="store_true",
                    help="several hosts: call jax.distributed.initialize() first (see advjax/sharding.py)")
     p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
@@ -290,6 +295,27 @@ def make_device_mesh(devices=None):
     return make_mesh(available[:n]) if n > 1 else None
 
 
+def env_backend(task: str, impl: str, contacts_per_env: int, batch: int) -> dict:
+    """The env options that select MJX's backend: {} for the JAX backend, else impl="warp" with a contact
+    capacity of `contacts_per_env` for each of the `batch` envs stepped together (Warp's default capacity is
+    one env's worth for the whole batch, and what overflows it is dropped)."""
+    if impl == "jax":
+        return {}
+    import importlib.util
+
+    import jax
+
+    if task == "PointReach":
+        raise UsageError("--impl warp needs an MJX task; PointReach is not simulated by MuJoCo, use --impl jax")
+    if jax.default_backend() != "gpu" or importlib.util.find_spec("mujoco_warp") is None:
+        missing = "CUDA GPU" if jax.default_backend() != "gpu" else "mujoco-warp package"
+        raise UsageError(f"--impl warp needs a CUDA GPU with mujoco-warp and warp-lang installed, and this "
+                         f"machine has no {missing}; use --impl jax")
+    if contacts_per_env < 1:
+        raise UsageError(f"--warp-contacts-per-env must be >= 1, got {contacts_per_env}")
+    return {"impl": "warp", "warp_naconmax": contacts_per_env * batch}
+
+
 def format_population_line(m: dict, steps_per_s: float) -> str:
     """One iteration of a population: mean [min, max] over members of the key metrics."""
     def g(k, fmt="{:.1f}"):
@@ -309,10 +335,13 @@ def format_population_line(m: dict, steps_per_s: float) -> str:
 
 
 def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max_chunks=None,
-          quiet: bool = False, log=print, time_limit=None, devices=None, members=None):
+          quiet: bool = False, log=print, time_limit=None, devices=None, members=None, impl="jax",
+          warp_contacts_per_env=48, eval_episodes=0):
     """Runs (or resumes) training into `run_dir`; returns (final TrainState, list of per-iteration metrics).
 
     `devices`: spread the run over the first that many devices (default all; one device: no sharding).
+    `impl`: MJX backend ("jax" or "warp", see env_backend; Warp's contact capacity covers every env stepped
+    at once: num_envs, or eval_episodes if larger, times the members).
     `members`: [(alpha, seed)] trains that population in one vmapped program (every TrainState leaf gets a
     leading member axis; metrics rows carry `member`, `alpha` and `seed`).
     """
@@ -327,7 +356,11 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
     from advjax.training import budget, make_trainer
 
     env_kwargs = {"physics": cfg.physics} if cfg.task != "PointReach" else {}
+    batch = max(cfg.num_envs, eval_episodes) * (len(members) if members else 1)
+    env_kwargs.update(env_backend(cfg.task, impl, warp_contacts_per_env, batch))
     env = envs.make(cfg.task, **env_kwargs)
+    if impl != "jax":
+        log(f"MJX backend {impl}, contact capacity {env_kwargs['warp_naconmax']:,} ({warp_contacts_per_env} x {batch} envs)")
     if members and (devices or 1) > 1:
         raise UsageError("population training runs on one device; pass --devices 1")
     mesh = make_device_mesh(1 if members else devices)  # None on one device: the single-device program
@@ -359,7 +392,7 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
         log(f"resumed {run_dir} at iteration {first(ts.iteration)} ({first(ts.env_steps)} env steps)")
     else:
         if primary:
-            options = {"save_buffer": save_buffer}
+            options = {"save_buffer": save_buffer, "impl": impl}
             if members:
                 options["population"] = {"alphas": [a for a, _ in members], "seeds": [s for _, s in members]}
             checkpoint.write_config(run_dir, cfg, options)
@@ -479,7 +512,9 @@ def main(argv=None):
         t0 = time.perf_counter()
         ts, history, env, trainer = train(cfg, run_dir, resume=bool(args.resume), save_buffer=save_buffer,
                                           max_chunks=args.max_chunks, quiet=args.quiet,
-                                          time_limit=args.time_limit, devices=args.devices, members=members)
+                                          time_limit=args.time_limit, devices=args.devices, members=members,
+                                          impl=args.impl, warp_contacts_per_env=args.warp_contacts_per_env,
+                                          eval_episodes=args.eval_episodes)
         it, steps = first(ts.iteration), first(ts.env_steps)
         who = f" for each of {len(members)} members" if members else ""
         print(f"trained to iteration {it} ({steps:,} env steps{who}) in "

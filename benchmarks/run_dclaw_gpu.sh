@@ -6,8 +6,9 @@
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh perf    # SAC updates/s vs brax, brax SAC race, population of 8 vs 1
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh pop     # D'Claw populations of SEEDS seeds (Adv-SAC alpha 0.6; SAC)
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh popeval # Table I over the populations' seeds; exploitability
-#   OUT=dir bash benchmarks/run_dclaw_gpu.sh warp    # raw env throughput, MJX's Warp backend next to JAX's
-#   OUT=dir bash benchmarks/run_dclaw_gpu.sh updates # SAC update variants (fused, bfloat16) and brax, scan unroll 1 and 4
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh warp    # raw env throughput of both tasks, MJX's Warp backend next to JAX's
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh warptrain # a few training chunks of both tasks under both backends
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh updates # SAC updates and brax: scan unroll 1 and 4, CUDA graphs
 # Environment: ALGOS (default "adv-sac sac"), TRAIN_LIMIT seconds per run (default 140), EVAL=0 skips evaluation,
 # SEEDS (default 3), PICK_ITERATIONS (default: the preset's).
 set -u -o pipefail
@@ -62,20 +63,34 @@ if [ "$1" = popeval ]; then  # every member against the first Adv-SAC member's a
     --exploit-seeds 3 --exploit-iterations ${EXPLOIT_ITERATIONS:-8} --exploit-envs 256 --exploit-updates 256 \
     --exploit-batch 1024 --out "$OUT/exploit_seeds.json" 2>&1 | log popeval
 fi
-if [ "$1" = warp ]; then  # the same env, both MJX backends, same batches, one card
+if [ "$1" = warp ]; then  # raw env steps/s of both tasks under both MJX backends, same batches, one card
   python3 -c "import warp, mujoco_warp; print('warp', warp.__version__)" 2>&1 | log warp
   for impl in jax warp; do
-    timeout 150 python3 benchmarks/env_throughput.py --task DoubleArmPick --profiles fast --impl $impl \
-      --batch-sizes 1024 8192 --steps 10 --max-seconds 20 --out "$OUT/warp_double_arm_$impl.json" 2>&1 | log warp
-    timeout 120 python3 benchmarks/env_throughput.py --profiles fast --impl $impl --batch-sizes 1024 8192 32768 \
+    timeout 200 python3 benchmarks/env_throughput.py --profiles fast --impl $impl --batch-sizes 512 1024 4096 8192 32768 \
       --steps 10 --max-seconds 20 --out "$OUT/warp_dclaw_$impl.json" 2>&1 | log warp
+    timeout 150 python3 benchmarks/env_throughput.py --task DoubleArmPick --profiles fast --impl $impl \
+      --batch-sizes 1024 8192 32768 --steps 10 --max-seconds 20 --out "$OUT/warp_double_arm_$impl.json" 2>&1 | log warp
   done
 fi
-if [ "$1" = updates ]; then  # every variant and brax at the same unroll, two unrolls, one card
-  for u in 1 4; do
-    timeout 250 python3 benchmarks/sac_updates.py --batch-sizes 256 1024 4096 16384 --updates 200 --repeats 3 --unroll $u \
-      --variants advjax advjax+LN advjax-fused advjax-fused-bf16 advjax-bf16 brax --out "$OUT/sac_updates_unroll$u.json" 2>&1 | log updates
+if [ "$1" = warptrain ]; then  # training (gpu preset, a few chunks) of both tasks under both MJX backends
+  for impl in jax warp; do
+    timeout 200 python3 train.py --task DClawTurnFixed --algo adv-sac --preset gpu --iterations 16 --impl $impl \
+      --no-save-buffer --out "runs/warp-dclaw-$impl" 2>&1 | log warptrain
+    timeout 200 python3 train.py --task DoubleArmPick --algo adv-sac --preset gpu --iterations 8 --impl $impl \
+      --no-save-buffer --out "runs/warp-pick-$impl" 2>&1 | log warptrain
   done
+  tar czf "$OUT/warp_runs.tgz" runs/warp-*/config.json runs/warp-*/metrics.jsonl 2>/dev/null
+fi
+if [ "$1" = updates ]; then  # the default and fastest variants and brax: scan unroll 1 and 4, and CUDA graphs
+  V="advjax advjax-fused-bf16 brax"
+  for u in 1 4; do
+    timeout 150 python3 benchmarks/sac_updates.py --batch-sizes 256 1024 4096 16384 --updates 200 --repeats 3 --unroll $u \
+      --variants $V --out "$OUT/sac_updates_unroll$u.json" 2>&1 | log updates
+  done
+  # The whole update loop as CUDA graphs (XLA command buffers for while loops and conditionals), every row alike.
+  XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL" \
+    timeout 150 python3 benchmarks/sac_updates.py --batch-sizes 256 1024 4096 16384 --updates 200 --repeats 3 \
+    --variants $V --out "$OUT/sac_updates_graphs.json" 2>&1 | log updates
 fi
 if [ "$1" = perf ]; then
   timeout 110 python3 benchmarks/sac_updates.py --batch-sizes 256 1024 4096 16384 --updates 200 --repeats 3 \

@@ -34,13 +34,20 @@ then gathers them, so the buffer sampling of training is included. The compile
 calls are timed with `jax.block_until_ready` and the median is reported. updates/s = K / median seconds,
 samples/s = updates/s * B; "vs brax" is the ratio of a row's updates/s to brax's at the same batch size. Each
 advjax row of the JSON output also records its `sac_overrides` of the SACConfig.
+
+Every row also counts the kernels of its compiled program (`kernels`: the fusion and custom-call, e.g.
+cuBLAS, instructions of the optimised HLO; with --unroll 1 nearly all of them are the loop body, i.e. one
+update), and the JSON records XLA_FLAGS, so runs under other XLA settings (e.g. CUDA graphs of the whole
+loop) can be told apart.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import re
 import statistics
 import sys
 import time
@@ -196,6 +203,17 @@ def scanned(one_update, k_updates: int, unroll: int = 1):
     return run
 
 
+_KERNEL = re.compile(r"= [^=]*? (?:fusion|custom-call)\(")
+
+
+def count_kernels(compiled) -> int | None:
+    """Launched kernels of a compiled program: its fusion and custom-call instructions (None if no HLO text)."""
+    try:
+        return sum(1 for line in compiled.as_text().splitlines() if _KERNEL.search(line))
+    except Exception:  # noqa: BLE001 (some backends have no text)
+        return None
+
+
 def measure(name, init, one_update, pool, batch, k_updates, repeats, pmap_one_device=False, unroll=1):
     run = scanned(one_update, k_updates, unroll)
     state = jax.jit(init)(jax.random.key(0))
@@ -226,20 +244,25 @@ def measure(name, init, one_update, pool, batch, k_updates, repeats, pmap_one_de
     run_s = statistics.median(times)
     if pmap_one_device:
         compile_s = max(compile_s - 2 * run_s, 0.0)
+        kernels = None
+    else:
+        kernels = count_kernels(fn)
     loss = float(np.asarray(loss).reshape(-1)[0])
     if not np.isfinite(loss):
         print(f"warning: {name} at batch {batch}: non-finite critic loss {loss}", file=sys.stderr)
     return {"impl": name, "batch": batch, "updates": k_updates, "repeats": repeats, "compile_s": compile_s,
             "run_s_median": run_s, "run_s_all": times, "updates_per_s": k_updates / run_s,
-            "samples_per_s": k_updates * batch / run_s, "final_critic_loss": loss}
+            "samples_per_s": k_updates * batch / run_s, "final_critic_loss": loss, "kernels": kernels}
 
 
 def markdown(rows) -> str:
-    lines = ["| batch | impl | updates/s | samples/s | vs brax | compile s |", "|---:|---|---:|---:|---:|---:|"]
+    lines = ["| batch | impl | updates/s | samples/s | vs brax | kernels | compile s |",
+             "|---:|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         ratio = f"{r['ratio_vs_brax']:.2f}x" if r.get("ratio_vs_brax") is not None else "-"
+        kernels = "-" if r.get("kernels") is None else r["kernels"]
         lines.append(f"| {r['batch']} | {r['impl']} | {r['updates_per_s']:,.0f} | {r['samples_per_s']:,.0f} | "
-                     f"{ratio} | {r['compile_s']:.1f} |")
+                     f"{ratio} | {kernels} | {r['compile_s']:.1f} |")
     return "\n".join(lines)
 
 
@@ -266,7 +289,7 @@ def main(argv=None):
                "host": platform.platform(), "jax": jax.__version__, "obs_size": OBS_SIZE,
                "action_size": ACTION_SIZE, "hidden": list(HIDDEN), "lr": LR, "pool_size": args.pool_size,
                "brax_pmap": args.brax_pmap, "unroll": args.unroll, "variants": args.variants,
-               "date": time.strftime("%Y-%m-%d %H:%M:%S"), "rows": []}
+               "xla_flags": os.environ.get("XLA_FLAGS", ""), "date": time.strftime("%Y-%m-%d %H:%M:%S"), "rows": []}
     try:
         import brax
 
@@ -288,7 +311,8 @@ def main(argv=None):
                 row["sac_overrides"] = ADVJAX_VARIANTS[impl]
             rows.append(row)
             print(f"batch {batch:6d} {impl:20s}: {row['updates_per_s']:10,.0f} updates/s "
-                  f"{row['samples_per_s']:14,.0f} samples/s (compile {row['compile_s']:.1f} s)", flush=True)
+                  f"{row['samples_per_s']:14,.0f} samples/s, {row['kernels']} kernels (compile {row['compile_s']:.1f} s)",
+                  flush=True)
         brax_rate = next((r["updates_per_s"] for r in rows if r["impl"] == "brax"), None)
         for r in rows:
             r["ratio_vs_brax"] = r["updates_per_s"] / brax_rate if brax_rate else None

@@ -286,6 +286,34 @@ def test_cli_bad_input_fails_fast_with_one_line(capsys, tmp_path):
     assert not os.path.exists(tmp_path / "x")
 
 
+def test_cli_warp_backend_refused_without_a_gpu_and_sized_for_every_env(capsys, tmp_path, monkeypatch):
+    err = _error(capsys, ["--impl", "warp", "--out", str(tmp_path / "w")], 2)
+    assert "--impl warp" in err and "CUDA GPU" in err and "--impl jax" in err
+    assert not os.path.exists(tmp_path / "w")
+    assert train_cli.env_backend("DClawTurnFixed", "jax", 48, 512) == {}
+    with pytest.raises(train_cli.UsageError, match="PointReach"):
+        train_cli.env_backend("PointReach", "warp", 48, 16)
+    import importlib.util
+
+    with monkeypatch.context() as m:  # a machine with a GPU and mujoco-warp
+        m.setattr(jax, "default_backend", lambda: "gpu")
+        m.setattr(importlib.util, "find_spec", lambda name, *a: object())
+        assert train_cli.env_backend("DClawTurnFixed", "warp", 48, 512) == {"impl": "warp", "warp_naconmax": 24576}
+        with pytest.raises(train_cli.UsageError, match="contacts-per-env"):
+            train_cli.env_backend("DClawTurnFixed", "warp", 0, 512)
+    asked = []
+
+    def record(task, impl, per_env, batch):  # what train() asks for, then stop before any compile
+        asked.append((task, impl, per_env, batch))
+        raise train_cli.UsageError("stop")
+
+    monkeypatch.setattr(train_cli, "env_backend", record)
+    base = ["--impl", "warp", "--warp-contacts-per-env", "7", "--num-envs", "8"]
+    assert "stop" in _error(capsys, [*base, "--out", str(tmp_path / "a")], 2)
+    assert "stop" in _error(capsys, [*base, "--eval-episodes", "20", "--seeds", "3", "--out", str(tmp_path / "b")], 2)
+    assert asked == [("DClawTurnFixed", "warp", 7, 8), ("DClawTurnFixed", "warp", 7, 60)]
+
+
 def test_cli_update_path_flags_reach_both_agents_and_the_adversary_lr_preset():
     cfg = train_cli.build_config(train_cli.parse_args(["--fused-update", "--compute-dtype", "bfloat16"]))
     for agent in (cfg.protagonist, cfg.adversary):
