@@ -320,13 +320,15 @@ def main(argv=None):
     for name, fn in runs:
         print(f"== {name}", flush=True)
         row, policy, params = fn(args, env, gups, buffer_rows)
+        print(f"  {name}: {row['env_steps_per_s']:,.0f} env steps/s, {row['updates_per_s']:,.1f} updates/s, "
+              f"{row['wall_s']:.1f} s wall-clock", flush=True)
+        results["rows"].append(row)
+        save()  # the timings are kept even if the evaluation below is cut short
         t0 = time.perf_counter()
         row["eval"] = run_eval(evaluate, policy, params, args.seed + 1000)
         row["eval_s_with_compile"] = time.perf_counter() - t0
-        print(f"  {name}: {row['env_steps_per_s']:,.0f} env steps/s, {row['updates_per_s']:,.1f} updates/s, "
-              f"success det {row['eval']['deterministic']['success_once']:.2f} "
+        print(f"  {name}: success det {row['eval']['deterministic']['success_once']:.2f} "
               f"stoch {row['eval']['stochastic']['success_once']:.2f}", flush=True)
-        results["rows"].append(row)
         save()
     print()
     print(markdown(results["rows"]))
