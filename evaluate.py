@@ -163,6 +163,12 @@ def evaluation_config(pro: Policy, adv: Policy | None, stats):
                        adversary=SACConfig(hidden=adv.hidden if adv else pro.hidden))
 
 
+def has_metric(entry: dict, metric: str) -> bool:
+    """Whether every disturbance source of a result (or seed group) holds `metric`."""
+    sources = [entry[s] for s in ("zero", "random", "adversary") if s in entry]
+    return bool(sources) and all(metric in s for s in sources)
+
+
 def write_tables(out: str, results: list, seed_groups: list, two_arms: list) -> None:
     """The results as JSON at `out`, the Markdown tables beside it (.md) and the seed groups (_seeds.json)."""
     from advjax.evaluation import format_seed_table, format_table
@@ -175,12 +181,15 @@ def write_tables(out: str, results: list, seed_groups: list, two_arms: list) -> 
         for res in results:
             names = TWO_ARM_NAMES if res["task"] == TWO_ARM_TASK else None
             f.write(f"## {res['run']} ({res['algo']})\n\n{format_table(res, 'success_once', names)}\n\n")
+            if has_metric(res, "success_final"):  # at the last step: success_once hides overshooting
+                f.write(f"{format_table(res, 'success_final', names)}\n\n")
             if "sim2sim" in res:
                 f.write(f"{format_sim2sim(res['sim2sim'])}\n\n")
             if "exploit" in res:
                 f.write(f"{format_exploit_table(res['exploit'], res['algo'])}\n\n")
         for group in seed_groups:
-            f.write(f"## {group['algo']} over seeds {group['seeds']}\n\n{format_seed_table(group)}\n\n"
+            final = f"{format_seed_table(group, 'success_final')}\n\n" if has_metric(group, "success_final") else ""
+            f.write(f"## {group['algo']} over seeds {group['seeds']}\n\n{format_seed_table(group)}\n\n{final}"
                     f"{format_seed_table(group, 'return')}\n\n")
         if two_arms:
             f.write(f"## Two-arm pick (Fig. 6)\n\n{format_two_arm(two_arms)}\n\n")
@@ -558,6 +567,8 @@ def main(argv=None):
                 trained = "trained against the second robot at alpha 1"
             print(f"## {path} ({cfg.algo}, {trained}, {pro.env_steps:,} env steps)")
             print(format_table(res, "success_once", names))
+            if has_metric(res, "success_final"):
+                print(format_table(res, "success_final", names))
             print(format_table(res, "return", names))
             if "sim2sim" in res:
                 print(format_sim2sim(res["sim2sim"]))

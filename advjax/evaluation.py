@@ -150,7 +150,7 @@ def mismatch_grid(evaluator, env, pro_params, adv_params, obs_stats, alpha, sour
     return out
 
 
-def aggregate_seeds(results: list, metrics=("success_once", "return")) -> list:
+def aggregate_seeds(results: list, metrics=("success_once", "success_final", "return")) -> list:
     """Mean and spread over training seeds: results of the same task, algo, training alpha and training budget
     (env steps; e.g. the members of a population run) grouped, and per source and alpha the mean, std, min
     and max of each metric over the group's policies. Only groups of two or more policies are returned."""

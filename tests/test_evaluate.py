@@ -40,6 +40,8 @@ def test_table_sweep_and_figures_hold_the_conditions(tiny_run, tmp_path, capsys)
         # alpha 0 is no disturbance, whatever the source
         assert r["random"]["return"][0] == pytest.approx(r["zero"]["return"][0])
         assert r["adversary"]["return"][0] == pytest.approx(r["zero"]["return"][0])
+        for source in ("zero", "random", "adversary"):  # within the target at the end implies once
+            assert all(f <= o for f, o in zip(r[source]["success_final"], r[source]["success_once"]))
     # The run directory and its export are the same protagonist: same episodes, same numbers.
     assert table[0]["random"]["return"] == pytest.approx(table[1]["random"]["return"], abs=1e-4)
     sweep = json.load(open(tmp_path / "res" / "sweep.json"))
@@ -49,6 +51,7 @@ def test_table_sweep_and_figures_hold_the_conditions(tiny_run, tmp_path, capsys)
     assert sweep[0]["random"]["return"][5] == pytest.approx(table[0]["random"]["return"][1], rel=1e-5)
     md = open(tmp_path / "res" / "table1.md").read()
     assert "| random |" in md and "| adversary |" in md and "alpha=0.8" in md
+    assert md.count(" success_once |") == 2 and md.count(" success_final |") == 2  # both tables, per policy
     for png in ("fig4_alpha_sweep.png", "fig5_valve_angle.png"):
         with open(tmp_path / "res" / png, "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"

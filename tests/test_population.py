@@ -102,11 +102,14 @@ def test_evaluate_population_run_members_seed_spread_and_exploitability(tmp_path
         per_member = np.asarray([r[source]["return"] for r in results])
         np.testing.assert_allclose(group[source]["return"]["mean"], per_member.mean(0), rtol=1e-6)
         np.testing.assert_allclose(group[source]["return"]["std"], per_member.std(0), rtol=1e-6, atol=1e-9)
+        final = np.asarray([r[source]["success_final"] for r in results])
+        np.testing.assert_allclose(group[source]["success_final"]["mean"], final.mean(0), rtol=1e-6)
     for r in results:
         (row,) = r["exploit"]["per_alpha"]
         assert row["alpha"] == 0.5 and row["seeds"] == [0, 1] and len(r["exploit"]["members"]) == 2
         assert 0.0 <= row["success_once"]["min"] <= row["success_once"]["max"] <= 1.0
-    assert "over seeds [0, 1]" in (tmp_path / "eval" / "t.md").read_text()
+    md = (tmp_path / "eval" / "t.md").read_text()
+    assert "over seeds [0, 1]" in md and "success_final, 2 seeds" in md
     # Fig. 4 over seeds: the sweep's mean and spread over the two members, and its figure.
     sweeps = json.loads((tmp_path / "eval" / "sweep.json").read_text())
     (sweep_group,) = json.loads((tmp_path / "eval" / "sweep_seeds.json").read_text())
