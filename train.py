@@ -360,7 +360,8 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
     env_kwargs.update(env_backend(cfg.task, impl, warp_contacts_per_env, batch))
     env = envs.make(cfg.task, **env_kwargs)
     if impl != "jax":
-        log(f"MJX backend {impl}, contact capacity {env_kwargs['warp_naconmax']:,} ({warp_contacts_per_env} x {batch} envs)")
+        log(f"MJX backend {impl}, contact capacity {env_kwargs['warp_naconmax']:,} "
+            f"({warp_contacts_per_env} x {batch} envs)")
     if members and (devices or 1) > 1:
         raise UsageError("population training runs on one device; pass --devices 1")
     mesh = make_device_mesh(1 if members else devices)  # None on one device: the single-device program

@@ -311,8 +311,8 @@ def main(argv=None):
                 row["sac_overrides"] = ADVJAX_VARIANTS[impl]
             rows.append(row)
             print(f"batch {batch:6d} {impl:20s}: {row['updates_per_s']:10,.0f} updates/s "
-                  f"{row['samples_per_s']:14,.0f} samples/s, {row['kernels']} kernels (compile {row['compile_s']:.1f} s)",
-                  flush=True)
+                  f"{row['samples_per_s']:14,.0f} samples/s, {row['kernels']} kernels "
+                  f"(compile {row['compile_s']:.1f} s)", flush=True)
         brax_rate = next((r["updates_per_s"] for r in rows if r["impl"] == "brax"), None)
         for r in rows:
             r["ratio_vs_brax"] = r["updates_per_s"] / brax_rate if brax_rate else None
