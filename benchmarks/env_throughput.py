@@ -6,11 +6,21 @@
 Each measurement jits one `lax.scan` of `steps` batched env steps with uniform random actions, runs it once to
 compile (reported apart), then times a second run. The random actions come from a key inside the scan, so
 nothing crosses to the host while it runs.
+
+`--rollout` also times, at every batch size, the training rollout itself: `make_trainer(env, cfg).rollout`
+with cfg the `gpu` preset of train.py for the task (Adv-SAC, its networks and observation normalisation) at
+num_envs = the batch, the adversary source, both policies sampling their actions, at the training amplitude:
+a synchronous reset of the whole batch, then one episode (the task's episode length) in which the
+protagonist and the adversary both act at every step. Its env steps/s (`rollout_steps_per_s`, batch x
+episode length / time) against the raw figure of the same batch (`rollout_vs_raw`) says how much of the raw
+ceiling a training rollout keeps. Replay writes and gradient updates are not part of it (train.py's chunk
+times hold everything).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import sys
@@ -54,6 +64,42 @@ def measure(env, batch, steps, repeats=2):
     return {"batch": batch, "steps": steps, "compile_s": compile_s, "run_s": best, "steps_per_s": batch * steps / best}
 
 
+def gpu_preset_config(task: str, batch: int, episode_length: int):
+    """train.py's `gpu` preset for `task` (Adv-SAC) at num_envs = batch, with the smallest replay it accepts
+    (the rollout never touches the replay)."""
+    import train
+
+    cfg = train.build_config(train.parse_args(["--task", task, "--preset", "gpu", "--num-envs", str(batch)]))
+    capacity = max(batch * episode_length, cfg.protagonist.batch_size, cfg.adversary.batch_size)
+    return dataclasses.replace(cfg, buffer_capacity=capacity)
+
+
+def measure_rollout(env, cfg, repeats=2):
+    """Env steps/s of one training rollout (reset + one episode, both policies sampling) of cfg.num_envs envs."""
+    from advjax.training import make_trainer
+
+    trainer = make_trainer(env, cfg)
+    ts = jax.jit(trainer.init)(jax.random.key(0))
+    alpha = ts.alpha
+
+    @jax.jit
+    def rollout(key):
+        r = trainer.rollout(ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, alpha, key, "adversary")
+        return jax.tree.map(lambda x: x.sum(), r.metrics)  # a small output, so no episode leaves the device
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(rollout(jax.random.key(1)))
+    compile_s = time.perf_counter() - t0
+    best = float("inf")
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(rollout(jax.random.key(2 + i)))
+        best = min(best, time.perf_counter() - t0)
+    steps = cfg.num_envs * env.episode_length
+    return {"rollout_compile_s": compile_s, "rollout_run_s": best, "rollout_env_steps": steps,
+            "rollout_steps_per_s": steps / best}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--task", default="DClawTurnFixed")
@@ -67,6 +113,8 @@ def main(argv=None):
     p.add_argument("--impl", default="jax", help="MJX backend: jax or warp")
     p.add_argument("--warp-contacts-per-env", type=int, default=48,
                    help="Warp: contact capacity per env; the batch's naconmax is this x the batch size (default 48)")
+    p.add_argument("--rollout", action="store_true",
+                   help="also time the training rollout (gpu preset, both policies acting) at every batch size")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
     results = {"device": str(jax.devices()[0].device_kind), "platform": platform.platform(),
@@ -82,6 +130,13 @@ def main(argv=None):
             results["rows"].append(row)
             print(f"{profile:9s} batch {batch:6d} steps {steps:3d}: {row['steps_per_s']:12.0f} env steps/s "
                   f"(compile {row['compile_s']:.1f} s)", flush=True)
+            if args.rollout:
+                cfg = dataclasses.replace(gpu_preset_config(args.task, batch, env.episode_length), physics=profile)
+                row.update(measure_rollout(env, cfg))
+                row["rollout_vs_raw"] = row["rollout_steps_per_s"] / row["steps_per_s"]
+                print(f"{'':9s} training rollout, both policies: {row['rollout_steps_per_s']:12.0f} env steps/s "
+                      f"= {100 * row['rollout_vs_raw']:.0f} % of raw (compile {row['rollout_compile_s']:.1f} s)",
+                      flush=True)
             if args.out:
                 with open(args.out, "w") as f:
                     json.dump(results, f, indent=1)

@@ -8,6 +8,7 @@
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh popeval # Table I over the populations' seeds; exploitability
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh warp    # raw env throughput of both tasks, MJX's Warp backend next to JAX's
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh warptrain # a few training chunks of both tasks under both backends
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh rollout # raw env steps/s and the training rollout's, both tasks, 1k-32k envs
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh updates # SAC updates and brax: scan unroll 1 and 4, CUDA graphs
 # Environment: ALGOS (default "adv-sac sac"), TRAIN_LIMIT seconds per run (default 140), EVAL=0 skips evaluation,
 # SEEDS (default 3), PICK_ITERATIONS (default: the preset's).
@@ -71,6 +72,12 @@ if [ "$1" = warp ]; then  # raw env steps/s of both tasks under both MJX backend
     timeout 150 python3 benchmarks/env_throughput.py --task DoubleArmPick --profiles fast --impl $impl \
       --batch-sizes 1024 8192 32768 --steps 10 --max-seconds 20 --out "$OUT/warp_double_arm_$impl.json" 2>&1 | log warp
   done
+fi
+if [ "$1" = rollout ]; then  # raw env steps/s against the training rollout (both policies acting), same batches
+  timeout 280 python3 benchmarks/env_throughput.py --profiles fast --batch-sizes 1024 4096 8192 16384 32768 --steps 40 \
+    --rollout --out "$OUT/rollout_dclaw.json" 2>&1 | log rollout
+  timeout 280 python3 benchmarks/env_throughput.py --task DoubleArmPick --profiles fast --batch-sizes 1024 8192 32768 \
+    --steps 50 --rollout --out "$OUT/rollout_double_arm.json" 2>&1 | log rollout
 fi
 if [ "$1" = warptrain ]; then  # training (gpu preset, a few chunks) of both tasks under both MJX backends
   for impl in jax warp; do
