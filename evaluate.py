@@ -169,9 +169,18 @@ def has_metric(entry: dict, metric: str) -> bool:
     return bool(sources) and all(metric in s for s in sources)
 
 
+def success_tables(res: dict, names=None) -> list:
+    """The success tables of one result: success_once, then success_final (at the last step; success_once
+    hides overshooting) where it was measured."""
+    from advjax.evaluation import format_table
+
+    metrics = ["success_once"] + (["success_final"] if has_metric(res, "success_final") else [])
+    return [format_table(res, metric, names) for metric in metrics]
+
+
 def write_tables(out: str, results: list, seed_groups: list, two_arms: list) -> None:
     """The results as JSON at `out`, the Markdown tables beside it (.md) and the seed groups (_seeds.json)."""
-    from advjax.evaluation import format_seed_table, format_table
+    from advjax.evaluation import format_seed_table
     from advjax.exploit import format_exploit_table
 
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
@@ -180,9 +189,7 @@ def write_tables(out: str, results: list, seed_groups: list, two_arms: list) -> 
     with open(os.path.splitext(out)[0] + ".md", "w") as f:
         for res in results:
             names = TWO_ARM_NAMES if res["task"] == TWO_ARM_TASK else None
-            f.write(f"## {res['run']} ({res['algo']})\n\n{format_table(res, 'success_once', names)}\n\n")
-            if has_metric(res, "success_final"):  # at the last step: success_once hides overshooting
-                f.write(f"{format_table(res, 'success_final', names)}\n\n")
+            f.write(f"## {res['run']} ({res['algo']})\n\n" + "".join(f"{t}\n\n" for t in success_tables(res, names)))
             if "sim2sim" in res:
                 f.write(f"{format_sim2sim(res['sim2sim'])}\n\n")
             if "exploit" in res:
@@ -566,9 +573,8 @@ def main(argv=None):
             if cfg.algo == "adv-sac" and cfg.disturbance_mode == "external":
                 trained = "trained against the second robot at alpha 1"
             print(f"## {path} ({cfg.algo}, {trained}, {pro.env_steps:,} env steps)")
-            print(format_table(res, "success_once", names))
-            if has_metric(res, "success_final"):
-                print(format_table(res, "success_final", names))
+            for table in success_tables(res, names):
+                print(table)
             print(format_table(res, "return", names))
             if "sim2sim" in res:
                 print(format_sim2sim(res["sim2sim"]))

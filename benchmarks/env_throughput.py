@@ -30,6 +30,7 @@ import jax
 
 sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
 import envs  # noqa: E402
+import train  # noqa: E402
 
 
 def make_rollout(env, steps):
@@ -47,28 +48,34 @@ def make_rollout(env, steps):
     return jax.jit(rollout, donate_argnums=0)
 
 
+def time_calls(call, repeats):
+    """(seconds of call(1), which compiles; best seconds of call(2), ..., call(1 + repeats)), each call's
+    result blocked on."""
+    def timed(i):
+        t0 = time.perf_counter()
+        jax.block_until_ready(call(i))
+        return time.perf_counter() - t0
+
+    return timed(1), min(timed(2 + i) for i in range(repeats))
+
+
 def measure(env, batch, steps, repeats=2):
     keys = jax.random.split(jax.random.key(0), batch)
     states = jax.jit(jax.vmap(env.reset))(keys)
     rollout = make_rollout(env, steps)
-    t0 = time.perf_counter()
-    states, r = rollout(states, jax.random.key(1))
-    jax.block_until_ready(r)
-    compile_s = time.perf_counter() - t0
-    best = float("inf")
-    for i in range(repeats):
-        t0 = time.perf_counter()
-        states, r = rollout(states, jax.random.key(2 + i))
-        jax.block_until_ready(r)
-        best = min(best, time.perf_counter() - t0)
+
+    def call(i):  # the states are donated, so every call continues from the last one's
+        nonlocal states
+        states, rewards = rollout(states, jax.random.key(i))
+        return rewards
+
+    compile_s, best = time_calls(call, repeats)
     return {"batch": batch, "steps": steps, "compile_s": compile_s, "run_s": best, "steps_per_s": batch * steps / best}
 
 
 def gpu_preset_config(task: str, batch: int, episode_length: int):
     """train.py's `gpu` preset for `task` (Adv-SAC) at num_envs = batch, with the smallest replay it accepts
     (the rollout never touches the replay)."""
-    import train
-
     cfg = train.build_config(train.parse_args(["--task", task, "--preset", "gpu", "--num-envs", str(batch)]))
     capacity = max(batch * episode_length, cfg.protagonist.batch_size, cfg.adversary.batch_size)
     return dataclasses.replace(cfg, buffer_capacity=capacity)
@@ -87,14 +94,7 @@ def measure_rollout(env, cfg, repeats=2):
         r = trainer.rollout(ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, alpha, key, "adversary")
         return jax.tree.map(lambda x: x.sum(), r.metrics)  # a small output, so no episode leaves the device
 
-    t0 = time.perf_counter()
-    jax.block_until_ready(rollout(jax.random.key(1)))
-    compile_s = time.perf_counter() - t0
-    best = float("inf")
-    for i in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(rollout(jax.random.key(2 + i)))
-        best = min(best, time.perf_counter() - t0)
+    compile_s, best = time_calls(lambda i: rollout(jax.random.key(i)), repeats)
     steps = cfg.num_envs * env.episode_length
     return {"rollout_compile_s": compile_s, "rollout_run_s": best, "rollout_env_steps": steps,
             "rollout_steps_per_s": steps / best}
@@ -110,7 +110,7 @@ def main(argv=None):
                    help="shrink the scan for big batches so one timing is at most this many env steps")
     p.add_argument("--max-seconds", type=float, default=60.0,
                    help="skip larger batches of a profile once one timing takes longer than this")
-    p.add_argument("--impl", default="jax", help="MJX backend: jax or warp")
+    p.add_argument("--impl", default="jax", choices=("jax", "warp"), help="MJX backend: jax or warp")
     p.add_argument("--warp-contacts-per-env", type=int, default=48,
                    help="Warp: contact capacity per env; the batch's naconmax is this x the batch size (default 48)")
     p.add_argument("--rollout", action="store_true",
@@ -122,9 +122,13 @@ def main(argv=None):
     print(f"device: {results['device']}  task: {args.task}  impl: {args.impl}", flush=True)
     for profile in args.profiles:
         for batch in args.batch_sizes:
-            # Warp sizes its contact buffer for the whole batch, so each batch size gets its own env.
-            warp = {"warp_naconmax": args.warp_contacts_per_env * batch} if args.impl == "warp" else {}
-            env = envs.make(args.task, physics=profile, impl=args.impl, **warp)
+            # Warp sizes its contact buffer for the whole batch (as train.py does), so each batch size gets its
+            # own env.
+            try:
+                backend = train.env_backend(args.task, args.impl, args.warp_contacts_per_env, batch)
+            except train.UsageError as e:
+                p.error(str(e))
+            env = envs.make(args.task, physics=profile, **backend)
             steps = max(1, min(args.steps, int(args.max_env_steps // batch)))
             row = {"profile": profile, **measure(env, batch, steps)}
             results["rows"].append(row)
