@@ -169,13 +169,17 @@ def has_metric(entry: dict, metric: str) -> bool:
     return bool(sources) and all(metric in s for s in sources)
 
 
+def success_metrics(entry: dict) -> list:
+    """The success metrics to tabulate for a result or seed group: success_once, then success_final (at the
+    last step; success_once hides overshooting) where it was measured."""
+    return ["success_once"] + (["success_final"] if has_metric(entry, "success_final") else [])
+
+
 def success_tables(res: dict, names=None) -> list:
-    """The success tables of one result: success_once, then success_final (at the last step; success_once
-    hides overshooting) where it was measured."""
+    """The success tables of one result, one per success_metrics(res)."""
     from advjax.evaluation import format_table
 
-    metrics = ["success_once"] + (["success_final"] if has_metric(res, "success_final") else [])
-    return [format_table(res, metric, names) for metric in metrics]
+    return [format_table(res, metric, names) for metric in success_metrics(res)]
 
 
 def write_tables(out: str, results: list, seed_groups: list, two_arms: list) -> None:
@@ -195,9 +199,8 @@ def write_tables(out: str, results: list, seed_groups: list, two_arms: list) -> 
             if "exploit" in res:
                 f.write(f"{format_exploit_table(res['exploit'], res['algo'])}\n\n")
         for group in seed_groups:
-            final = f"{format_seed_table(group, 'success_final')}\n\n" if has_metric(group, "success_final") else ""
-            f.write(f"## {group['algo']} over seeds {group['seeds']}\n\n{format_seed_table(group)}\n\n{final}"
-                    f"{format_seed_table(group, 'return')}\n\n")
+            f.write(f"## {group['algo']} over seeds {group['seeds']}\n\n"
+                    + "".join(f"{format_seed_table(group, m)}\n\n" for m in success_metrics(group) + ["return"]))
         if two_arms:
             f.write(f"## Two-arm pick (Fig. 6)\n\n{format_two_arm(two_arms)}\n\n")
     if seed_groups:
