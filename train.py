@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -258,9 +259,32 @@ def format_line(m: dict, steps_per_s: float, episode_length: int) -> str:
     return " | ".join(parts)
 
 
-def first_non_finite(ts, metrics):
-    """(agent, what) for the first NaN/inf in losses or parameters, or None."""
+@functools.cache
+def _finite_check(population: bool):
+    """The jitted check behind parameters_finite (built once per kind of run, compiled once per shape)."""
     import jax
+    import jax.numpy as jnp
+
+    def agent_ok(state):
+        leaves = jax.tree.leaves((state.actor_params, state.critic_params, state.log_alpha))
+        rows = [x.reshape(x.shape[0] if population else 1, -1) for x in leaves]
+        return jnp.isfinite(jnp.concatenate(rows, axis=1)).all(axis=1)
+
+    return jax.jit(lambda pro, adv: jnp.stack([agent_ok(pro), agent_ok(adv)], axis=1))
+
+
+def parameters_finite(ts, population: bool):
+    """Whether each agent's learned parameters are all finite, in one device call: bools [2] (protagonist,
+    adversary), or [members, 2] for a population run (every leaf with a leading member axis)."""
+    import jax
+
+    ok = jax.device_get(_finite_check(population)(ts.pro, ts.adv))
+    return ok if population else ok[0]
+
+
+def first_non_finite(metrics, params_ok):
+    """(agent, what, iteration index) for the first NaN/inf in one agent pair's losses, or in its parameters
+    (params_ok: parameters_finite's [2] bools for that pair; index -1), or None."""
     import numpy as np
 
     for name, values in metrics.items():
@@ -268,9 +292,8 @@ def first_non_finite(ts, metrics):
         if bad.any():
             agent = "protagonist" if name.startswith("pro/") else "adversary"
             return agent, name.split("/", 1)[-1], int(np.argmax(bad))
-    for agent, state in (("protagonist", ts.pro), ("adversary", ts.adv)):
-        leaves = jax.tree.leaves((state.actor_params, state.critic_params, state.log_alpha))
-        if not all(bool(jax.numpy.isfinite(x).all()) for x in leaves):
+    for agent, ok in zip(("protagonist", "adversary"), params_ok):
+        if not ok:
             return agent, "parameters", -1
     return None
 
@@ -431,8 +454,9 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
             secs = time.perf_counter() - t0
             rate = (first(ts.env_steps) - steps_before) * n_members / secs
             per_member = [metrics] if not members else [jax.tree.map(lambda x: x[i], metrics) for i in range(n_members)]
+            params_ok = parameters_finite(ts, population=bool(members))
             for i, m in enumerate(per_member):
-                bad = first_non_finite(ts if not members else member(ts, i, buffer=False), m)
+                bad = first_non_finite(m, params_ok[i] if members else params_ok)
                 if bad:
                     agent, what, j = bad
                     it = int(m["iteration"][max(j, 0)])

@@ -138,3 +138,29 @@ def test_seed_groups_need_the_same_method_alpha_and_budget():
     np.testing.assert_allclose(g["random"]["return"]["mean"], [2.0, 3.0])
     np.testing.assert_allclose(g["random"]["return"]["min"], [1.0, 1.0])
     assert "zero" not in g
+
+
+def test_nan_check_names_the_poisoned_member_and_agent():
+    import train
+
+    env = envs.make("PointReach")
+    cfg = TrainConfig(task="PointReach", num_envs=4, iterations=1, iterations_per_chunk=1, updates_per_rollout=1,
+                      buffer_capacity=256, protagonist=SAC, adversary=SAC)
+    trainer = make_trainer(env, cfg)
+    ts = jax.jit(make_population(trainer).init)(member_keys([0, 1, 2]), np.asarray([0.2, 0.4, 0.6], np.float32))
+    assert train.parameters_finite(ts, population=True).tolist() == [[True, True]] * 3
+    # One weight of member 1's adversary critic becomes NaN; the other members and agents stay finite.
+    leaf = jax.tree.leaves(ts.adv.critic_params)[-1]
+    poisoned = jax.tree.map(lambda x: x.at[(1,) + (0,) * (x.ndim - 1)].set(np.nan) if x is leaf else x,
+                            ts.adv.critic_params)
+    ts = ts.replace(adv=ts.adv.replace(critic_params=poisoned))
+    ok = train.parameters_finite(ts, population=True)
+    assert ok.tolist() == [[True, True], [True, False], [True, True]]
+    finite_metrics = {"pro/critic_loss": np.zeros(1), "adv/critic_loss": np.zeros(1)}
+    assert train.first_non_finite(finite_metrics, ok[0]) is None
+    assert train.first_non_finite(finite_metrics, ok[1]) == ("adversary", "parameters", -1)
+    # A non-finite loss is named before parameters, with its iteration index.
+    assert train.first_non_finite({"pro/actor_loss": np.array([0.0, np.inf])}, ok[0]) == ("protagonist", "actor_loss", 1)
+    # A lone run's state (no member axis) gives one pair.
+    lone = jax.jit(trainer.init)(jax.random.key(0))
+    assert train.parameters_finite(lone, population=False).tolist() == [True, True]
