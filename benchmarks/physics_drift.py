@@ -69,11 +69,7 @@ def main(argv=None):
     out = {"device": str(jax.devices()[0].device_kind), "batch": args.batch, "profiles": {}}
     ref = None
     for name, profile in profiles.items():
-        saved = dclaw.PROFILES.get(name)
-        dclaw.PROFILES[name] = profile
-        env = envs.make("DClawTurnFixed", physics=name)
-        if saved is None:
-            del dclaw.PROFILES[name]
+        env = envs.make("DClawTurnFixed", physics=profile)
         (angle, reward), secs = timed(rollout_fn(env), actions)
         angle, ret = np.asarray(angle), np.asarray(reward).sum(0)
         if ref is None:

@@ -116,11 +116,17 @@ def wrap_angle(x: jax.Array) -> jax.Array:
     return jnp.arctan2(jnp.sin(x), jnp.cos(x))
 
 
+def resolve_profile(physics, profiles: dict) -> PhysicsProfile:
+    """A task config's `physics`: a PhysicsProfile as given, or the named one of `profiles`."""
+    return physics if isinstance(physics, PhysicsProfile) else profiles[physics]
+
+
 def validate_task_config(task: str, cfg, profiles: dict, nonnegative: tuple[str, ...]) -> None:
     """The checks every MJX task config shares: a known physics profile and backend, a positive episode
     length, and the named fields finite and >= 0. Raises a one-line ValueError naming the task."""
-    if cfg.physics not in profiles:
-        raise ValueError(f"{task}: unknown physics profile {cfg.physics!r}; choose one of {', '.join(profiles)}")
+    if not isinstance(cfg.physics, PhysicsProfile) and cfg.physics not in profiles:
+        raise ValueError(f"{task}: unknown physics profile {cfg.physics!r}; choose one of {', '.join(profiles)} "
+                         f"or pass an envs.PhysicsProfile")
     if cfg.impl not in ("jax", "warp"):
         raise ValueError(f"{task}: impl must be 'jax' or 'warp', got {cfg.impl!r}")
     if cfg.warp_naconmax is not None and not (isinstance(cfg.warp_naconmax, int) and cfg.warp_naconmax > 0):

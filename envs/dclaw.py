@@ -20,8 +20,8 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import (PhysicsProfile, State, load_task_model, physics_step, reset_state, template_data,
-                        validate_task_config, wrap_angle)
+from envs.core import (PhysicsProfile, State, load_task_model, physics_step, reset_state, resolve_profile,
+                       template_data, validate_task_config, wrap_angle)
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "dclaw_turn.xml")
 
@@ -51,7 +51,7 @@ PROFILES = {
 class DClawTurnConfig:
     """Static configuration of DClawTurnFixed; the last four fields are the default task parameters."""
 
-    physics: str = "fast"  # named physics profile, a key of PROFILES
+    physics: str | PhysicsProfile = "fast"  # a key of PROFILES, or a PhysicsProfile (e.g. a variant to measure)
     impl: str = "jax"  # MJX backend: "jax" (CPU and GPU) or "warp" (GPU, needs mujoco-warp)
     warp_naconmax: int | None = None  # Warp only: contacts of the whole batch (~48 x num_envs); see template_data
     episode_length: int = 40  # env steps before truncation (4 s at 10 Hz)
@@ -102,7 +102,7 @@ class DClawTurnFixed:
 
     def __init__(self, config: DClawTurnConfig):
         self.config = config
-        self.profile = PROFILES[config.physics]
+        self.profile = resolve_profile(config.physics, PROFILES)
         self.episode_length = config.episode_length
         mj_model = load_task_model(self.name, XML_PATH, self.profile, CONTROL_DT)
         self.mj_model = mj_model

@@ -42,8 +42,8 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import (PhysicsProfile, State, load_task_model, physics_step, reset_state, template_data,
-                       validate_task_config)
+from envs.core import (PhysicsProfile, State, load_task_model, physics_step, reset_state, resolve_profile,
+                       template_data, validate_task_config)
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "double_arm_pick.xml")
 
@@ -80,7 +80,7 @@ ROBOTS = ("pro", "adv")  # index 0: protagonist, 1: adversary
 class DoubleArmConfig:
     """Static configuration of DoubleArmPick; the last two fields are the default task parameters."""
 
-    physics: str = "fast"  # named physics profile, a key of PROFILES
+    physics: str | PhysicsProfile = "fast"  # a key of PROFILES, or a PhysicsProfile (e.g. a variant to measure)
     impl: str = "jax"  # MJX backend: "jax" (CPU and GPU) or "warp" (GPU, needs mujoco-warp)
     warp_naconmax: int | None = None  # Warp only: contacts of the whole batch (~48 x num_envs); see template_data
     episode_length: int = 50  # env steps before truncation (2 s at 25 Hz)
@@ -205,7 +205,7 @@ class DoubleArmPick:
 
     def __init__(self, config: DoubleArmConfig):
         self.config = config
-        self.profile = PROFILES[config.physics]
+        self.profile = resolve_profile(config.physics, PROFILES)
         self.episode_length = config.episode_length
         self.dt = self.profile.control_dt
         base = load_task_model(self.name, XML_PATH, self.profile, CONTROL_DT)

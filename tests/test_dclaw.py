@@ -188,6 +188,18 @@ def test_params_reach_the_model(fast):
     assert float(overridden.default_params().valve_damping) == pytest.approx(0.01)
 
 
+def test_a_physics_profile_object_is_used_as_given():
+    import dataclasses
+
+    from envs.dclaw import PROFILES
+
+    variant = dataclasses.replace(PROFILES["fast"], iterations=3, ls_iterations=4)
+    env = envs.make("DClawTurnFixed", physics=variant)
+    assert env.profile == variant and env.mj_model.opt.iterations == 3 and env.mj_model.opt.ls_iterations == 4
+    # The named profiles are untouched by it.
+    assert envs.make("DClawTurnFixed", physics="fast").mj_model.opt.iterations == PROFILES["fast"].iterations == 5
+
+
 def test_bad_names_fail_with_one_line_errors():
     with pytest.raises(ValueError, match="unknown task 'Nope'"):
         envs.make("Nope")
