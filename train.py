@@ -267,24 +267,23 @@ def _finite_check(population: bool):
 
     def agent_ok(state):
         leaves = jax.tree.leaves((state.actor_params, state.critic_params, state.log_alpha))
-        rows = [x.reshape(x.shape[0] if population else 1, -1) for x in leaves]
-        return jnp.isfinite(jnp.concatenate(rows, axis=1)).all(axis=1)
+        per_leaf = [jnp.isfinite(x.reshape(x.shape[0] if population else 1, -1)).all(axis=1) for x in leaves]
+        return jnp.stack(per_leaf).all(axis=0)
 
     return jax.jit(lambda pro, adv: jnp.stack([agent_ok(pro), agent_ok(adv)], axis=1))
 
 
 def parameters_finite(ts, population: bool):
-    """Whether each agent's learned parameters are all finite, in one device call: bools [2] (protagonist,
-    adversary), or [members, 2] for a population run (every leaf with a leading member axis)."""
+    """Whether each agent's learned parameters are all finite, in one device call: bools [members, 2]
+    (protagonist, adversary), one row for a lone run (a population's leaves have a leading member axis)."""
     import jax
 
-    ok = jax.device_get(_finite_check(population)(ts.pro, ts.adv))
-    return ok if population else ok[0]
+    return jax.device_get(_finite_check(population)(ts.pro, ts.adv))
 
 
 def first_non_finite(metrics, params_ok):
     """(agent, what, iteration index) for the first NaN/inf in one agent pair's losses, or in its parameters
-    (params_ok: parameters_finite's [2] bools for that pair; index -1), or None."""
+    (params_ok: that pair's row of parameters_finite; index -1), or None."""
     import numpy as np
 
     for name, values in metrics.items():
@@ -456,7 +455,7 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
             per_member = [metrics] if not members else [jax.tree.map(lambda x: x[i], metrics) for i in range(n_members)]
             params_ok = parameters_finite(ts, population=bool(members))
             for i, m in enumerate(per_member):
-                bad = first_non_finite(m, params_ok[i] if members else params_ok)
+                bad = first_non_finite(m, params_ok[i])
                 if bad:
                     agent, what, j = bad
                     it = int(m["iteration"][max(j, 0)])

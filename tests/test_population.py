@@ -161,6 +161,6 @@ def test_nan_check_names_the_poisoned_member_and_agent():
     assert train.first_non_finite(finite_metrics, ok[1]) == ("adversary", "parameters", -1)
     # A non-finite loss is named before parameters, with its iteration index.
     assert train.first_non_finite({"pro/actor_loss": np.array([0.0, np.inf])}, ok[0]) == ("protagonist", "actor_loss", 1)
-    # A lone run's state (no member axis) gives one pair.
+    # A lone run's state (no member axis) gives one row.
     lone = jax.jit(trainer.init)(jax.random.key(0))
-    assert train.parameters_finite(lone, population=False).tolist() == [True, True]
+    assert train.parameters_finite(lone, population=False).tolist() == [[True, True]]
