@@ -17,6 +17,8 @@ import json
 import os
 import sys
 
+import numpy as np
+
 from advjax.plots import TWO_ARM_CONDITIONS
 
 
@@ -195,7 +197,7 @@ def write_tables(out: str, results: list, seed_groups: list, two_arms: list) -> 
             names = TWO_ARM_NAMES if res["task"] == TWO_ARM_TASK else None
             f.write(f"## {res['run']} ({res['algo']})\n\n" + "".join(f"{t}\n\n" for t in success_tables(res, names)))
             if "sim2sim" in res:
-                f.write(f"{format_sim2sim(res['sim2sim'])}\n\n")
+                f.write(f"{format_sim2sim_entry(res['sim2sim'])}\n\n")
             if "exploit" in res:
                 f.write(f"{format_exploit_table(res['exploit'], res['algo'])}\n\n")
         for group in seed_groups:
@@ -314,6 +316,87 @@ def run_sim2sim(args, pro: Policy, adv: Policy | None, sources, alphas) -> dict 
     return out
 
 
+ROBEL_METRICS = ("success_once", "success_final", "mean_return")
+
+
+def _sim2sim_policies(pro: Policy, adv: Policy | None, adv_det: bool):
+    """The NumPy exports of protagonist and adversary (None where absent or where it cannot be sampled and
+    sampling is asked for), with notes on what is skipped."""
+    from advjax.policy import load_policy
+
+    pro_npz = export_path(pro, "protagonist")
+    if pro_npz is None:
+        print(f"note: {pro.source} has no policy_protagonist.npz export; no sim-to-sim", file=sys.stderr)
+        return None, None, None
+    adv_npz = export_path(adv, "adversary") if adv is not None else None
+    if adv_npz is not None and not (adv.can_sample or adv_det):
+        adv_npz = None
+    return pro_npz, load_policy(pro_npz), (load_policy(adv_npz) if adv_npz else None)
+
+
+def run_robel(args, pro: Policy, adv: Policy | None, res: dict, sources, alphas) -> dict | None:
+    """--sim2sim robel: each Table I cell (source, alpha) of this protagonist on ROBEL 0.1.2's own model in
+    MuJoCo C (its meshes, contacts and settings; the env's task logic), next to the cell's MJX evaluation.
+    zero (no disturbance, deterministic reset and policy) is one trajectory: run once and repeated."""
+    from advjax.deploy.task import Disturbance
+    from advjax.sim2sim import mujoco_c_episodes
+
+    adv_det = bool(args.deterministic_adversary)
+    pro_npz, policy, adversary = _sim2sim_policies(pro, adv, adv_det)
+    if policy is None:
+        return None
+    out = {"model": "robel", "episodes": args.sim2sim_episodes, "mjx_episodes": args.episodes,
+           "mjx_physics": pro.physics, "seed": args.seed, "policy": pro_npz, "adversary_deterministic": adv_det,
+           "alphas": [float(a) for a in alphas]}
+    for source in sources:
+        if source == "adversary" and adversary is None:
+            print(f"note: --sim2sim robel skips the adversary of {pro.source} (no usable export)", file=sys.stderr)
+            continue
+        c_source = {"zero": "none"}.get(source, source)
+        cells = [0.0] if source == "zero" else alphas
+        runs = [mujoco_c_episodes(policy, Disturbance(c_source, a, adversary, np.random.default_rng(args.seed),
+                                                      deterministic=adv_det),
+                                  1 if source == "zero" else args.sim2sim_episodes, model="robel")
+                for a in cells]
+        runs = runs * len(alphas) if source == "zero" else runs
+        out[source] = {m: {"robel": [r[m] for r in runs], "mjx": list(res[source][m if m != "mean_return" else
+                                                                                   "return"])}
+                       for m in ROBEL_METRICS}
+    out["mean_abs_diff"] = robel_gap(out)
+    return out
+
+
+def robel_gap(entry: dict, metric: str = "success_once") -> float | None:
+    """Mean |ROBEL - MJX| over the disturbed cells (noise and adversary at alpha > 0), in success points."""
+    gaps = [abs(r - m) for source in ("random", "adversary") if source in entry
+            for a, r, m in zip(entry["alphas"], entry[source][metric]["robel"], entry[source][metric]["mjx"])
+            if a > 0]
+    return float(100 * np.mean(gaps)) if gaps else None
+
+
+def format_robel(entry: dict, metric: str = "success_once") -> str:
+    """A Markdown table: per source and alpha, ROBEL's model next to the MJX evaluation."""
+    from advjax.evaluation import cell_format
+
+    alphas, fmt = entry["alphas"], cell_format(metric)
+    lines = [f"| ROBEL's model (MuJoCo C, {entry['episodes']} ep.) vs MJX ({entry['mjx_physics']}, "
+             f"{entry['mjx_episodes']} ep.) {metric} | " + " | ".join(f"alpha={a:g}" for a in alphas) + " |",
+             "|---|" + "---|" * len(alphas)]
+    for source in ("zero", "random", "adversary"):
+        if source in entry:
+            d = entry[source][metric]
+            note = " (one trajectory)" if source == "zero" else ""
+            lines.append(f"| {source}{note} | " + " | ".join(f"ROBEL {fmt(c)} / MJX {fmt(m)}"
+                                                             for c, m in zip(d["robel"], d["mjx"])) + " |")
+    if entry.get("mean_abs_diff") is not None:
+        lines.append(f"\nmean |ROBEL - MJX| over the disturbed cells: {entry['mean_abs_diff']:.1f} points")
+    return "\n".join(lines)
+
+
+def format_sim2sim_entry(entry: dict) -> str:
+    return format_robel(entry) if entry.get("model") == "robel" else format_sim2sim(entry)
+
+
 def format_sim2sim(entry: dict, metric: str = "success_once") -> str:
     """A Markdown table: per source and alpha, the MuJoCo C and MJX numbers side by side."""
     alphas = entry["alphas"]
@@ -402,10 +485,14 @@ def main(argv=None):
                    help="amplitude of the videos' disturbances (default 0.8; 1.0 for DoubleArmPick)")
     p.add_argument("--video-format", default="gif", help="gif (Pillow) or mp4 (needs ffmpeg; default gif)")
     p.add_argument("--video-size", default="320x240", help="video frame WIDTHxHEIGHT (default 320x240)")
-    p.add_argument("--sim2sim", action="store_true",
+    p.add_argument("--sim2sim", nargs="?", const="advjax", default=None, choices=("advjax", "robel"),
                    help="DClawTurnFixed: also run each protagonist export in plain MuJoCo C next to MJX per source "
-                        "and alpha (a 'sim2sim' entry per policy in the JSON, a table in the .md)")
-    p.add_argument("--sim2sim-episodes", type=int, default=20, help="episodes per sim-to-sim condition (default 20)")
+                        "and alpha (a 'sim2sim' entry per policy in the JSON, a table in the .md). 'advjax' (the "
+                        "default value): advjax's own model under --sim2sim-physics, both engines stepping the "
+                        "same disturbance; 'robel': ROBEL 0.1.2's original model and settings (fetch it once with "
+                        "`python -m envs.robel`), every Table I cell next to the MJX evaluation's")
+    p.add_argument("--sim2sim-episodes", type=int, default=None,
+                   help="episodes per sim-to-sim condition (default 20; --sim2sim robel: --episodes)")
     p.add_argument("--sim2sim-physics", default="faithful",
                    help="physics profile of the MuJoCo C side (default faithful; MJX uses the policy's own)")
     p.add_argument("--exploit", action="store_true",
@@ -460,8 +547,17 @@ def main(argv=None):
             if shutil.which("ffmpeg") is None:
                 raise UsageError("--video-format mp4 needs an ffmpeg binary on PATH and none was found; use gif")
         args.video_size = parse_size(args.video_size)
+        if args.sim2sim_episodes is None:
+            args.sim2sim_episodes = args.episodes if args.sim2sim == "robel" else 20
         if args.sim2sim_episodes < 1:
             raise UsageError(f"--sim2sim-episodes must be >= 1, got {args.sim2sim_episodes}")
+        if args.sim2sim == "robel":
+            from envs import robel
+
+            try:
+                robel.reference()
+            except robel.MissingReference as e:
+                raise UsageError(f"--sim2sim robel: {e}") from None
         from envs.dclaw import PROFILES as DCLAW_PROFILES
 
         if args.sim2sim_physics not in DCLAW_PROFILES:
@@ -551,7 +647,8 @@ def main(argv=None):
                     ev, pro.actor_params, adv_params, stats, [TWO_ARM_ALPHA], run_sources, args.seed)))
             if args.sim2sim:
                 if cfg.task == SIM2SIM_TASK:
-                    entry = run_sim2sim(args, pro, adv, run_sources, alphas)
+                    entry = (run_robel(args, pro, adv, res, run_sources, alphas) if args.sim2sim == "robel"
+                             else run_sim2sim(args, pro, adv, run_sources, alphas))
                     if entry is not None:
                         res["sim2sim"] = entry
                 else:
@@ -580,7 +677,7 @@ def main(argv=None):
                 print(table)
             print(format_table(res, "return", names))
             if "sim2sim" in res:
-                print(format_sim2sim(res["sim2sim"]))
+                print(format_sim2sim_entry(res["sim2sim"]))
             if "exploit" in res:
                 print(format_exploit_table(res["exploit"], cfg.algo))
             seed_groups = aggregate_seeds(results)

@@ -2,28 +2,34 @@
 
 This is the stand-in for the paper's real-robot transfer (no D'Claw here): an exported policy
 (`advjax.policy.export_policy`, run in NumPy) is evaluated in the MuJoCo C engine (`mujoco.mj_step`, float64,
-no JAX in the loop) on the same model, and its success is reported next to the MJX env's success under the
-same disturbance (same seed, so the same random pushes). What may differ is the engine (C vs MJX, float64 vs
-float32) and the physics profile (C defaults to `faithful`, ROBEL's settings; MJX training used `fast`).
+no JAX in the loop), and its success is reported next to the MJX env's success under the same disturbance
+(same seed, so the same random pushes). The C model is advjax's own MJCF under a physics profile (C defaults
+to `faithful`, ROBEL's settings; MJX training used `fast`), or ROBEL 0.1.2's original model with its meshes
+and settings (`model="robel"`, `envs.robel`), the reference the env's contact set is measured against.
 
-Everything task-side is reused, not re-implemented: the observation, metrics, reward and disturbance are the
-NumPy mirrors in `advjax.deploy.task`, the action mapping is `envs.dclaw.action_to_ctrl(..., xp=np)` (as in
-the deploy loop), and the compiled model, its physics profile (timestep, solver, cone, condim, already
-written into `env.mj_model`), the substep count, the C model with the task parameters (`env.c_model()`) and
-the reset state (`env.c_reset_data`) come from `envs.make("DClawTurnFixed", physics=...)`.
+Everything task-side is the env's own: the observation, metrics and reward are `envs.dclaw.observe`,
+`task_metrics` and `task_reward` with NumPy as the array module, the action mapping is
+`envs.dclaw.action_to_ctrl(..., xp=np)` (as in the deploy loop), the disturbance is
+`advjax.deploy.task.Disturbance`, and on advjax's model the profile, substep count, task parameters
+(`env.c_model()`) and reset state (`env.c_reset_data`) come from `envs.make("DClawTurnFixed", physics=...)`.
 
     python -c "from advjax.sim2sim import compare; print(compare('run/policy_protagonist.npz', 'random', 0.6, 20))"
 """
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Callable
+
 import mujoco
 import numpy as np
 
 from advjax.deploy import task
+from envs import dclaw
 from envs.dclaw import action_to_ctrl
 
 TASK = "DClawTurnFixed"
+MODELS = ("advjax", "robel")  # the C model: advjax's MJCF (a physics profile) or ROBEL's original
 
 
 def _env(physics: str, episode_length: int | None, task_overrides: dict | None = None):
@@ -35,50 +41,86 @@ def _env(physics: str, episode_length: int | None, task_overrides: dict | None =
     return envs.make(TASK, **overrides)
 
 
+@dataclasses.dataclass(frozen=True)
+class CModel:
+    """A MuJoCo C model of the task and the addresses the task logic reads from it."""
+
+    model: mujoco.MjModel
+    claw_qpos: np.ndarray  # [9] in envs.dclaw.CLAW_JOINTS order
+    claw_dof: np.ndarray  # [9]
+    valve_qpos: int
+    n_substeps: int  # physics steps per 10 Hz env step
+    reset: Callable[[], mujoco.MjData]  # the task's reset state on `model`
+    physics: str  # the profile's name, or "robel" for ROBEL's own settings
+
+
+def c_model(env, model: str = "advjax") -> CModel:
+    """The task in MuJoCo C: advjax's MJCF with `env`'s profile and task parameters, or ROBEL's original."""
+    if model == "advjax":
+        m = env.c_model()
+        return CModel(m, env.claw_qpos, env.claw_dof, env.valve_qpos, env.profile.n_substeps,
+                      lambda: env.c_reset_data(m), str(env.config.physics))
+    if model == "robel":
+        from envs import robel
+
+        ref = robel.reference()
+        return CModel(ref.model, ref.claw_qpos, ref.claw_dof, ref.valve_qpos, ref.n_substeps,
+                      lambda: ref.reset_data(dclaw.RESET_POSE), "robel")
+    raise ValueError(f"unknown C model {model!r}; choose one of {', '.join(MODELS)}")
+
+
 def mujoco_c_episodes(policy, disturbance: task.Disturbance, episodes: int, physics: str = "faithful",
                       episode_length: int | None = None, n_substeps: int | None = None,
-                      trajectories: bool = False, task_overrides: dict | None = None) -> dict:
+                      trajectories: bool = False, task_overrides: dict | None = None, model: str = "advjax",
+                      substep_hook: Callable | None = None) -> dict:
     """Success of `policy` (obs [21] -> action [9], NumPy) under `disturbance` over `episodes` MuJoCo C episodes.
 
-    Per control step, as `DClawTurnFixed.step` does: observation (`task.observe`), protagonist action,
+    Per control step, as `DClawTurnFixed.step` does: observation (`envs.dclaw.observe`), protagonist action,
     disturbance (`disturbance.executed`: clip(a_pro + alpha a_adv, -1, 1)), servo set-points from the current
-    joint angles (`action_to_ctrl`), `n_substeps` mj_step calls holding ctrl (default: the profile's), then
-    metrics and reward (`task.metrics`, `task.reward`). `n_substeps` exists for negative controls in tests.
-    With `trajectories`, also returns per episode the joint angles [T + 1][9] and per-step rewards [T].
-    `task_overrides` are further `DClawTurnConfig` fields (target_angle, friction, valve_damping, ...) passed to
-    `envs.make`; the task parameters among them are written into the C model as the env writes them into MJX.
+    joint angles (`action_to_ctrl`), `n_substeps` mj_step calls holding ctrl (default: the model's), then
+    metrics and reward (`envs.dclaw.task_metrics`, `task_reward`), all with NumPy as the array module.
+    `model` is "advjax" (the env's MJCF under `physics`) or "robel" (ROBEL's original model and settings;
+    `physics` is then unused). `n_substeps` exists for negative controls in tests; `substep_hook(m, d)` is
+    called after every mj_step (contact counting). With `trajectories`, also returns per episode the joint
+    angles [T + 1][9] and per-step rewards [T]. `task_overrides` are further `DClawTurnConfig` fields
+    (target_angle, friction, ...) passed to `envs.make`; on advjax's model its task parameters are written in.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     env = _env(physics, episode_length, task_overrides)
-    m = env.c_model()
-    n_sub = env.profile.n_substeps if n_substeps is None else int(n_substeps)
-    target, threshold = env.config.target_angle, env.config.success_threshold
-    cq, cd, vq = env.claw_qpos, env.claw_dof, env.valve_qpos
+    cm = c_model(env, model)
+    m = cm.model
+    n_sub = cm.n_substeps if n_substeps is None else int(n_substeps)
+    cfg = env.config
+    cq, cd, vq = cm.claw_qpos, cm.claw_dof, cm.valve_qpos
+    logic = dict(target_angle=cfg.target_angle, success_threshold=cfg.success_threshold,
+                 range_low=task.RANGE_LOW, range_high=task.RANGE_HIGH, xp=np)
     success_once, success_final, returns, valves, claws, rewards = [], [], [], [], [], []
     for _ in range(episodes):
-        d = env.c_reset_data(m)
+        d = cm.reset()
         last = np.zeros(env.action_size)
         ok, ret = False, 0.0
         valve, claw, rew, mt = [float(d.qpos[vq])], [d.qpos[cq].copy()], [], None
         for _ in range(env.episode_length):
             q = d.qpos[cq].copy()
-            obs = task.observe(q, d.qpos[vq], last, target)
+            obs = dclaw.observe(q, d.qpos[vq], last, cfg.target_angle, xp=np)
             a_pro = np.asarray(policy(obs), np.float64)
             _, a_exec = disturbance.executed(a_pro, obs)
             d.ctrl[:] = action_to_ctrl(q, a_exec, xp=np)
             for _ in range(n_sub):
                 mujoco.mj_step(m, d)
-            mt = task.metrics(d.qpos[cq], d.qvel[cd], d.qpos[vq], ok, target, threshold)
-            ok = mt["success_once"] > 0
-            r = task.reward(mt)
+                if substep_hook is not None:
+                    substep_hook(m, d)
+            mt = dclaw.task_metrics(d.qpos[cq], d.qvel[cd], d.qpos[vq], ok, **logic)
+            ok = bool(mt["success_once"] > 0)
+            r = float(dclaw.task_reward(mt))
             ret += r
             last = a_exec
             valve.append(float(d.qpos[vq]))
             claw.append(d.qpos[cq].copy())
             rew.append(r)
         success_once.append(ok)
-        success_final.append(mt["success"] > 0)
+        success_final.append(bool(mt["success"] > 0))
         returns.append(ret)
         valves.append(valve)
         if trajectories:
@@ -86,8 +128,9 @@ def mujoco_c_episodes(policy, disturbance: task.Disturbance, episodes: int, phys
             rewards.append(rew)
     out = {
         "engine": "mujoco-c",
+        "model": model,
         "episodes": episodes,
-        "physics": physics,
+        "physics": cm.physics if model == "robel" else physics,
         "n_substeps": n_sub,
         "success_once": float(np.mean(success_once)),
         "success_final": float(np.mean(success_final)),

@@ -59,6 +59,16 @@ def time_calls(call, repeats):
     return timed(1), min(timed(2 + i) for i in range(repeats))
 
 
+def parse_profile(task: str, text: str):
+    """A profile name, or a name with overrides: 'fast+max_geom_pairs=8+max_contact_points=24'."""
+    name, *overrides = text.split("+")
+    if not overrides:
+        return name
+    base = envs.make(task, physics=name).profile
+    fields = {k: type(getattr(base, k))(v) for k, v in (o.split("=", 1) for o in overrides)}
+    return dataclasses.replace(base, **fields)
+
+
 def measure(env, batch, steps, repeats=2):
     keys = jax.random.split(jax.random.key(0), batch)
     states = jax.jit(jax.vmap(env.reset))(keys)
@@ -103,7 +113,8 @@ def measure_rollout(env, cfg, repeats=2):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--task", default="DClawTurnFixed")
-    p.add_argument("--profiles", nargs="+", default=["fast", "faithful"])
+    p.add_argument("--profiles", nargs="+", default=["fast", "faithful"],
+                   help="profile names, each optionally with field overrides: fast+max_geom_pairs=8")
     p.add_argument("--batch-sizes", nargs="+", type=int, default=[1, 64, 1024, 4096, 8192, 16384, 32768])
     p.add_argument("--steps", type=int, default=40, help="env steps per timed scan")
     p.add_argument("--max-env-steps", type=float, default=2e6,
@@ -128,14 +139,15 @@ def main(argv=None):
                 backend = train.env_backend(args.task, args.impl, args.warp_contacts_per_env, batch)
             except train.UsageError as e:
                 p.error(str(e))
-            env = envs.make(args.task, physics=profile, **backend)
+            env = envs.make(args.task, physics=parse_profile(args.task, profile), **backend)
             steps = max(1, min(args.steps, int(args.max_env_steps // batch)))
             row = {"profile": profile, **measure(env, batch, steps)}
             results["rows"].append(row)
             print(f"{profile:9s} batch {batch:6d} steps {steps:3d}: {row['steps_per_s']:12.0f} env steps/s "
                   f"(compile {row['compile_s']:.1f} s)", flush=True)
             if args.rollout:
-                cfg = dataclasses.replace(gpu_preset_config(args.task, batch, env.episode_length), physics=profile)
+                cfg = dataclasses.replace(gpu_preset_config(args.task, batch, env.episode_length),
+                                          physics=env.config.physics)
                 row.update(measure_rollout(env, cfg))
                 row["rollout_vs_raw"] = row["rollout_steps_per_s"] / row["steps_per_s"]
                 print(f"{'':9s} training rollout, both policies: {row['rollout_steps_per_s']:12.0f} env steps/s "

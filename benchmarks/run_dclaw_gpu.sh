@@ -107,3 +107,11 @@ if [ "$1" = perf ]; then
   timeout 230 python3 benchmarks/population_scaling.py --preset gpu --iterations 4 --alphas 0.2,0.4,0.6,0.8 --seeds 2 \
     --out "$OUT/population.json" 2>&1 | log perf
 fi
+if [ "$1" = contacts ]; then  # raw D'Claw env steps/s: the 12-pair model (a HEAD tree in .prev) against the new pairs
+  for b in ${BATCHES:-8192 1024 32768}; do
+    (cd .prev && timeout 120 python3 benchmarks/env_throughput.py --profiles fast --batch-sizes $b --steps 10 \
+      --out "$OUT/contacts_old_$b.json") 2>&1 | log contacts
+    timeout 300 python3 benchmarks/env_throughput.py --profiles ${VARIANTS:-fast} --batch-sizes $b --steps 10 \
+      --max-seconds 20 --out "$OUT/contacts_new_$b.json" 2>&1 | log contacts
+  done
+fi

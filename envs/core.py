@@ -70,6 +70,11 @@ class PhysicsProfile:
     condim: int  # contact dimensionality of every explicit pair (3: sliding, 4: + torsional)
     solver: str = "newton"  # "newton" or "cg"
     tolerance: float = 1e-10  # solver early-exit tolerance
+    # MJX (JAX backend) contact culling, ignored by MuJoCo C; -1 keeps every candidate. Per group of pairs of
+    # one geom-type combination, only the `max_geom_pairs` nearest (by bounding spheres) are collided; of
+    # the contacts so found, only the `max_contact_points` deepest per condim enter the solver.
+    max_geom_pairs: int = -1
+    max_contact_points: int = -1
 
     @property
     def control_dt(self) -> float:
@@ -98,7 +103,12 @@ def load_task_model(task: str, xml_path: str, profile: PhysicsProfile, control_d
     if abs(profile.control_dt - control_dt) > 1e-9:
         raise ValueError(f"{task}: a physics profile must keep the control period of {control_dt:g} s, "
                          f"got {profile.timestep:g} s x {profile.n_substeps}")
-    return apply_profile(mujoco.MjModel.from_xml_path(xml_path), profile)
+    spec = mujoco.MjSpec.from_file(xml_path)
+    for name in ("max_geom_pairs", "max_contact_points"):  # MJX reads these custom numerics by name
+        if getattr(profile, name) > -1:
+            numeric = spec.add_numeric()
+            numeric.name, numeric.data = name, [float(getattr(profile, name))]
+    return apply_profile(spec.compile(), profile)
 
 
 def physics_step(model: mjx.Model, data: mjx.Data, n_substeps: int) -> mjx.Data:

@@ -3,7 +3,8 @@
 Reproduces ROBEL 0.1.2's `DClawTurnFixed-v0`: the 21-float observation, the action mapping (normalised joint
 targets, a per-step velocity bound against the current angles), the five named reward terms, ROBEL's
 per-step success and the paper's "reached once in the episode", 40-step truncation and the deterministic
-reset. The model (`assets/dclaw_turn.xml`) uses primitive geoms and 12 explicit capsule pairs.
+reset. The model (`assets/dclaw_turn.xml`) uses primitive geoms and explicit pairs: fingertips against the
+valve arms, and the parts of two fingers that touch in ROBEL's own model (finger-finger contacts).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ MAX_JOINT_VEL = 2 * math.pi / 3  # rad/s: a target is at most 0.20944 rad from t
 JOINT_VEL_COST_MIN = 0.5  # rad/s: slower joints are not penalised
 SAFETY_MARGIN = math.radians(5)  # ROBEL counts joints this close to a qpos_range bound
 SAFETY_VEL = 1.0  # rad/s: ROBEL counts joints faster than this
+PLASTIC_PARTS = ("_tip", "_tipbox", "arm0", "arm1", "arm2")  # geom names of the plastic parts
 
 PROFILES = {
     # ROBEL's own settings: for validation and sim-to-sim evaluation.
@@ -58,7 +60,7 @@ class DClawTurnConfig:
     target_angle: float = math.pi  # valve target in rad; the valve starts at 0
     success_threshold: float = 0.1  # rad: success when |wrapped error| is below this
     valve_damping: float = 0.1  # N m s/rad on the valve hinge (ROBEL: 0.1)
-    friction: float = 0.2  # sliding friction of fingertip-valve and fingertip-fingertip contacts
+    friction: float = 0.2  # sliding friction of the plastic contacts (fingertip parts and valve arms)
     actuator_kp: float = 2.0  # position-servo gain in N m/rad
     valve_mass_scale: float = 1.0  # multiplies the valve's mass and rotational inertia
 
@@ -72,7 +74,7 @@ class DClawParams:
     """Task parameters that may be swept, randomised or vmapped without recompiling."""
 
     valve_damping: jax.Array  # [] N m s/rad
-    friction: jax.Array  # [] sliding friction coefficient of every explicit pair
+    friction: jax.Array  # [] sliding friction of the plastic pairs (metal pairs keep ROBEL's 1.0)
     actuator_kp: jax.Array  # [] N m/rad, all nine servos
     valve_mass_scale: jax.Array  # [] multiplies valve mass and inertia
 
@@ -88,9 +90,76 @@ def action_to_ctrl(q, action, xp=jnp):
     return q + step
 
 
+def plastic_pairs(mj_model: mujoco.MjModel) -> np.ndarray:
+    """Indices of the explicit pairs whose two geoms are both plastic (fingertip capsule or plate, valve arm):
+    the contacts whose friction is the task parameter `friction`."""
+    plastic = lambda g: mj_model.geom(g).name.endswith(PLASTIC_PARTS)  # noqa: E731
+    return np.array([i for i in range(mj_model.npair)
+                     if plastic(mj_model.pair_geom1[i]) and plastic(mj_model.pair_geom2[i])], np.int32)
+
+
 def wrapped_target(target_angle: float) -> float:
     """ROBEL stores the target wrapped with mod, so pi becomes -pi."""
     return (target_angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def _real(xp):
+    """The float type of the task logic: float32 under JAX (as MJX), float64 in NumPy (host loops)."""
+    return jnp.float32 if xp is jnp else np.float64
+
+
+def angle_error(valve, target_angle: float, xp=jnp):
+    """The wrapped valve error atan2(sin(e), cos(e)), e = target - valve, with ROBEL's wrapped target.
+
+    Computed in float32 for both array modules, so NumPy reproduces the env: at valve = 0 exactly,
+    float32(-pi) - 0 lies just below -pi and the error is +pi, as in the env's reset observation.
+    """
+    x = xp.float32(wrapped_target(target_angle)) - xp.asarray(valve, xp.float32)
+    return xp.arctan2(xp.sin(x), xp.cos(x))
+
+
+def observe(q, valve, last_action, target_angle: float, xp=jnp):
+    """The 21-float observation: 9 joint angles, cos/sin(valve), the last clipped executed action, error."""
+    theta = xp.asarray(valve, xp.float32)
+    return xp.concatenate([
+        xp.asarray(q, xp.float32),
+        xp.stack([xp.cos(theta), xp.sin(theta)]),
+        xp.asarray(last_action, xp.float32),
+        angle_error(theta, target_angle, xp)[None],
+    ]).astype(xp.float32)
+
+
+def task_metrics(q, qd, valve, success_before, target_angle: float, success_threshold: float, range_low,
+                 range_high, xp=jnp) -> dict:
+    """The five reward terms, ROBEL's success, the paper's success_once and safety counters of one state.
+
+    `range_low` / `range_high` are the model's joint ranges (the safety counters' bounds).
+    """
+    real = _real(xp)
+    q, qd = xp.asarray(q, real), xp.asarray(qd, real)
+    d = xp.abs(angle_error(valve, target_angle, xp)).astype(real)
+    fast = xp.abs(qd) >= JOINT_VEL_COST_MIN
+    success = d < success_threshold
+    near_limit = (q < range_low + SAFETY_MARGIN) | (q > range_high - SAFETY_MARGIN)
+    f = lambda x: xp.asarray(x, real)  # noqa: E731
+    return {
+        "target_dist_cost": -5.0 * d,
+        "pose_diff_cost": -xp.linalg.norm(q - RESET_POSE),
+        "joint_vel_cost": -xp.sqrt(xp.sum(xp.where(fast, qd * qd, 0.0))),
+        "bonus_small": 10.0 * f(d < 0.25),
+        "bonus_big": 50.0 * f(d < 0.10),
+        "success": f(success),
+        "success_once": f(success | success_before),
+        "points": 1.0 - d / math.pi,
+        "valve_angle": f(valve),
+        "safety_near_limit": f(xp.sum(near_limit)),
+        "safety_fast_joints": f(xp.sum(xp.abs(qd) > SAFETY_VEL)),
+    }
+
+
+def task_reward(metrics: dict):
+    """The env's reward: the sum of the five named terms."""
+    return sum(metrics[k] for k in REWARD_TERMS)
 
 
 class DClawTurnFixed:
@@ -113,9 +182,9 @@ class DClawTurnFixed:
         self.valve_qpos = int(mj_model.jnt_qposadr[valve])
         self.valve_dof = int(mj_model.jnt_dofadr[valve])
         self.valve_body = int(mj_model.body("valve").id)
-        self._target = wrapped_target(config.target_angle)
         self._range_low = np.array([mj_model.jnt_range[j][0] for j in jnt])
         self._range_high = np.array([mj_model.jnt_range[j][1] for j in jnt])
+        self.plastic_pairs = plastic_pairs(mj_model)
         self.mjx_model = mjx.put_model(mj_model, impl=config.impl)
         self._data0 = template_data(mj_model, config)
         qpos0 = np.zeros(mj_model.nq)
@@ -134,7 +203,7 @@ class DClawTurnFixed:
         vb = self.valve_body
         return m.replace(
             dof_damping=m.dof_damping.at[self.valve_dof].set(params.valve_damping),
-            pair_friction=m.pair_friction.at[:, :2].set(params.friction),
+            pair_friction=m.pair_friction.at[self.plastic_pairs, :2].set(params.friction),
             actuator_gainprm=m.actuator_gainprm.at[:, 0].set(params.actuator_kp),
             actuator_biasprm=m.actuator_biasprm.at[:, 1].set(-params.actuator_kp),
             body_mass=m.body_mass.at[vb].multiply(params.valve_mass_scale),
@@ -147,7 +216,7 @@ class DClawTurnFixed:
         m = copy.deepcopy(self.mj_model)
         c, vb = self.config, self.valve_body
         m.dof_damping[self.valve_dof] = c.valve_damping
-        m.pair_friction[:, :2] = c.friction
+        m.pair_friction[self.plastic_pairs, :2] = c.friction
         m.actuator_gainprm[:, 0] = c.actuator_kp
         m.actuator_biasprm[:, 1] = -c.actuator_kp
         m.body_mass[vb] *= c.valve_mass_scale
@@ -186,7 +255,7 @@ class DClawTurnFixed:
         model = self.model_with(state.params)
         data = physics_step(model, state.data.replace(ctrl=ctrl), self.profile.n_substeps)
         metrics = self._metrics(data, state.metrics["success_once"] > 0)
-        reward = sum(metrics[k] for k in REWARD_TERMS)
+        reward = task_reward(metrics)
         step_count = state.step_count + 1
         return state.replace(
             data=data,
@@ -200,40 +269,16 @@ class DClawTurnFixed:
 
     # ---- pieces -----------------------------------------------------------------------------------------
     def angle_error(self, data: mjx.Data) -> jax.Array:
-        return wrap_angle(self._target - data.qpos[self.valve_qpos])
+        return angle_error(data.qpos[self.valve_qpos], self.config.target_angle)
 
     def _observe(self, data: mjx.Data, last_action: jax.Array) -> jax.Array:
-        theta = data.qpos[self.valve_qpos]
-        return jnp.concatenate(
-            [
-                data.qpos[self.claw_qpos],
-                jnp.stack([jnp.cos(theta), jnp.sin(theta)]),
-                last_action,
-                self.angle_error(data)[None],
-            ]
-        ).astype(jnp.float32)
+        return observe(data.qpos[self.claw_qpos], data.qpos[self.valve_qpos], last_action,
+                       self.config.target_angle)
 
     def _metrics(self, data: mjx.Data, success_before: jax.Array) -> dict:
-        d = jnp.abs(self.angle_error(data))
-        q = data.qpos[self.claw_qpos]
-        v = data.qvel[self.claw_dof]
-        fast = jnp.abs(v) >= JOINT_VEL_COST_MIN
-        success = d < self.config.success_threshold
-        near_limit = (q < self._range_low + SAFETY_MARGIN) | (q > self._range_high - SAFETY_MARGIN)
-        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-        return {
-            "target_dist_cost": -5.0 * d,
-            "pose_diff_cost": -jnp.linalg.norm(q - RESET_POSE),
-            "joint_vel_cost": -jnp.sqrt(jnp.sum(jnp.where(fast, v * v, 0.0))),
-            "bonus_small": 10.0 * f32(d < 0.25),
-            "bonus_big": 50.0 * f32(d < 0.10),
-            "success": f32(success),
-            "success_once": f32(success | success_before),
-            "points": 1.0 - d / math.pi,
-            "valve_angle": data.qpos[self.valve_qpos],
-            "safety_near_limit": f32(jnp.sum(near_limit)),
-            "safety_fast_joints": f32(jnp.sum(jnp.abs(v) > SAFETY_VEL)),
-        }
+        return task_metrics(data.qpos[self.claw_qpos], data.qvel[self.claw_dof], data.qpos[self.valve_qpos],
+                            success_before, self.config.target_angle, self.config.success_threshold,
+                            self._range_low, self._range_high)
 
 
 REWARD_TERMS = ("target_dist_cost", "pose_diff_cost", "joint_vel_cost", "bonus_small", "bonus_big")

@@ -183,7 +183,10 @@ def test_params_reach_the_model(fast):
     p = env.default_params().replace(valve_damping=jnp.float32(0.01), friction=jnp.float32(0.5))
     m = env.model_with(p)
     assert float(m.dof_damping[env.valve_dof]) == pytest.approx(0.01)
-    assert np.allclose(np.asarray(m.pair_friction[:, :2]), 0.5)
+    # The friction parameter is the plastic contacts' (fingertip parts, valve arms); metal keeps ROBEL's 1.
+    assert np.allclose(np.asarray(m.pair_friction[env.plastic_pairs, :2]), 0.5)
+    metal = np.setdiff1d(np.arange(env.mj_model.npair), env.plastic_pairs)
+    assert len(metal) > 0 and np.allclose(np.asarray(m.pair_friction[metal, :2]), 1.0)
     overridden = envs.make("DClawTurnFixed", valve_damping=0.01)
     assert float(overridden.default_params().valve_damping) == pytest.approx(0.01)
 

@@ -1,7 +1,8 @@
 """DClawTurnFixed's observation, reward and disturbance in NumPy, for the deploy loop.
 
-These mirror `envs.dclaw.DClawTurnFixed._observe`, `_metrics` and `advjax.disturbance` term by term (a test
-checks them against the env on the same states), so a deployed policy sees exactly what it saw in training.
+The observation and reward are the env's own definitions (`envs.dclaw.observe`, `task_metrics`) run with
+NumPy as the array module, so a deployed policy sees exactly what it saw in training; the disturbance mirrors
+`advjax.disturbance` (a test checks it against the env on the same states).
 """
 
 from __future__ import annotations
@@ -11,14 +12,15 @@ import math
 import mujoco
 import numpy as np
 
-from envs.dclaw import (CLAW_JOINTS, JOINT_VEL_COST_MIN, REWARD_TERMS, RESET_POSE, SAFETY_MARGIN, SAFETY_VEL,
-                        XML_PATH, wrapped_target)
+from envs import dclaw
+from envs.dclaw import CLAW_JOINTS, XML_PATH
 from advjax.networks import LOG_STD_MAX, LOG_STD_MIN
 
 DISTURBANCES = ("none", "random", "adversary")
-EPISODE_LENGTH = 40
-SUCCESS_THRESHOLD = 0.1
-TARGET_ANGLE = math.pi
+_DEFAULTS = dclaw.DClawTurnConfig()
+EPISODE_LENGTH = _DEFAULTS.episode_length
+SUCCESS_THRESHOLD = _DEFAULTS.success_threshold
+TARGET_ANGLE = _DEFAULTS.target_angle
 _LOG_STD_OFFSET = math.log((0.0 - LOG_STD_MIN) / (LOG_STD_MAX - 0.0))
 
 
@@ -31,53 +33,26 @@ def _joint_ranges() -> tuple[np.ndarray, np.ndarray]:
 RANGE_LOW, RANGE_HIGH = _joint_ranges()  # the MJCF joint ranges the env's safety counters use
 
 
-def wrap(x):
-    return np.arctan2(np.sin(x), np.cos(x))
-
-
 def angle_error(valve, target_angle: float = TARGET_ANGLE):
-    """atan2(sin(target - valve), cos(target - valve)) with ROBEL's wrapped target (pi -> -pi).
-
-    In float32 like the env: at valve = 0 exactly (2048 ticks) float32(-pi) - 0 lies just below -pi, so the
-    error is +pi, as in the env's reset observation.
-    """
-    x = np.float32(wrapped_target(target_angle)) - np.asarray(valve, np.float32)
-    return np.arctan2(np.sin(x), np.cos(x))
+    """The env's wrapped valve error (`envs.dclaw.angle_error`, float32) in NumPy."""
+    return dclaw.angle_error(valve, target_angle, xp=np)
 
 
 def observe(q, valve: float, last_action, target_angle: float = TARGET_ANGLE) -> np.ndarray:
-    """The 21-float observation: 9 joint angles, cos/sin(valve), last clipped executed action, error."""
-    valve = float(valve)
-    return np.concatenate([np.asarray(q, np.float64), [math.cos(valve), math.sin(valve)],
-                           np.asarray(last_action, np.float64), [float(angle_error(valve, target_angle))]]
-                          ).astype(np.float32)
+    """The env's 21-float observation (`envs.dclaw.observe`) in NumPy."""
+    return dclaw.observe(q, valve, last_action, target_angle, xp=np)
 
 
 def metrics(q, qd, valve: float, success_before: bool, target_angle: float = TARGET_ANGLE,
             success_threshold: float = SUCCESS_THRESHOLD) -> dict:
-    """The env's named reward terms and flags for a state (floats)."""
-    q, qd = np.asarray(q, np.float64), np.asarray(qd, np.float64)
-    d = abs(float(angle_error(valve, target_angle)))
-    fast = np.abs(qd) >= JOINT_VEL_COST_MIN
-    success = d < success_threshold
-    near = (q < RANGE_LOW + SAFETY_MARGIN) | (q > RANGE_HIGH - SAFETY_MARGIN)
-    return {
-        "target_dist_cost": -5.0 * d,
-        "pose_diff_cost": -float(np.linalg.norm(q - RESET_POSE)),
-        "joint_vel_cost": -float(np.sqrt(np.sum(np.where(fast, qd * qd, 0.0)))),
-        "bonus_small": 10.0 * float(d < 0.25),
-        "bonus_big": 50.0 * float(d < 0.10),
-        "success": float(success),
-        "success_once": float(success or bool(success_before)),
-        "points": 1.0 - d / math.pi,
-        "valve_angle": float(valve),
-        "safety_near_limit": float(np.sum(near)),
-        "safety_fast_joints": float(np.sum(np.abs(qd) > SAFETY_VEL)),
-    }
+    """The env's named reward terms and flags for a state (`envs.dclaw.task_metrics`), as floats."""
+    m = dclaw.task_metrics(q, qd, valve, bool(success_before), target_angle, success_threshold, RANGE_LOW,
+                           RANGE_HIGH, xp=np)
+    return {k: float(v) for k, v in m.items()}
 
 
 def reward(m: dict) -> float:
-    return float(sum(m[k] for k in REWARD_TERMS))
+    return float(dclaw.task_reward(m))
 
 
 def executed_action(a_pro, a_adv, alpha: float) -> np.ndarray:

@@ -1,0 +1,167 @@
+"""ROBEL's original D'Claw model as the reference of DClawTurnFixed's contacts (envs.robel, advjax.sim2sim).
+
+Needs the cached model (`python -m envs.robel`, which .ci/run runs); without it the tests that load it are
+skipped locally and fail under CI.
+"""
+
+import io
+import os
+import zipfile
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+import envs
+from advjax import sim2sim
+from advjax.deploy import task
+from envs import dclaw, robel
+
+# A pose in which the middle finger's tip sits in the thumb's fingertip plate and bracket (found by sampling
+# poses around the reset pose): two fingers' links overlap, their tips do not touch.
+OVERLAP = np.array([-0.445, -1.19, 1.491, -0.307, 0.049, 1.221, -0.062, -0.178, 1.423])
+
+
+@pytest.fixture(scope="module")
+def ref():
+    try:
+        return robel.reference()
+    except robel.MissingReference as e:
+        if os.environ.get("CI"):
+            raise
+        pytest.skip(str(e))
+
+
+@pytest.fixture(scope="module")
+def env():
+    return envs.make("DClawTurnFixed", physics="faithful")
+
+
+def finger_contacts(m, d, claw_qpos, q):
+    """(body1, body2, dist) of the contacts between two different fingers' bodies at claw pose q."""
+    d.qpos[:] = 0.0
+    d.qpos[claw_qpos] = q
+    mujoco.mj_forward(m, d)
+    out = []
+    for i in range(d.ncon):
+        b = [m.body(m.geom_bodyid[g]).name for g in (d.contact[i].geom1, d.contact[i].geom2)]
+        if all(x[:2] in ("FF", "MF", "TH") for x in b) and b[0][:2] != b[1][:2]:
+            out.append((b[0], b[1], float(d.contact[i].dist)))
+    return out
+
+
+def tips_only(mj_model) -> mujoco.MjModel:
+    """The same MJCF with only the old contact set: fingertips against the valve arms and each other."""
+    spec = mujoco.MjSpec.from_file(dclaw.XML_PATH)
+    for pair in list(spec.pairs):
+        if not (pair.geomname1.endswith("_tip") and (pair.geomname2.endswith("_tip")
+                                                     or pair.geomname2.startswith("arm"))):
+            spec.delete(pair)
+    return spec.compile()
+
+
+def test_reference_loads_with_robels_settings(ref):
+    m = ref.model
+    assert (m.opt.timestep, m.opt.iterations, ref.n_substeps) == (0.0025, 50, 40)
+    assert m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and m.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
+    assert m.nu == 9 and len(ref.claw_qpos) == 9
+
+
+def test_reset_observation_and_first_zero_action_reward_match_the_env(ref, env):
+    """ROBEL's model and the MJX env: the same reset observation and zero-action first-step reward."""
+    zero = lambda obs: np.zeros(9)  # noqa: E731
+    c = sim2sim.mujoco_c_episodes(zero, task.Disturbance("none", 0.0), 1, episode_length=1, model="robel",
+                                  trajectories=True)
+    s0 = env.reset(jax.random.key(0))
+    d = ref.reset_data(dclaw.RESET_POSE)
+    obs = dclaw.observe(d.qpos[ref.claw_qpos], d.qpos[ref.valve_qpos], np.zeros(9), np.pi, xp=np)
+    np.testing.assert_allclose(obs, np.asarray(s0.obs), atol=1e-6)
+    s1 = env.step(s0, jnp.zeros(9))
+    assert c["rewards"][0][0] == pytest.approx(float(s1.reward), abs=0.02)
+    assert c["rewards"][0][0] == pytest.approx(-17.90, abs=0.01)
+
+
+def test_overlapping_fingers_collide_in_both_models_and_not_with_tips_only(ref, env):
+    """The negative control: the old tips-only pair set misses the contact that ROBEL and the env have."""
+    robel_c = finger_contacts(ref.model, mujoco.MjData(ref.model), ref.claw_qpos, OVERLAP)
+    m = env.c_model()
+    ours = finger_contacts(m, mujoco.MjData(m), env.claw_qpos, OVERLAP)
+    old = tips_only(m)
+    assert {(a, b) for a, b, _ in robel_c} == {("MFL22", "THL32")}
+    assert {(a, b) for a, b, _ in ours} == {("MF_L22", "TH_L32")}
+    # Both models see the same depth of penetration (to a millimetre).
+    assert min(x for *_, x in ours) == pytest.approx(min(x for *_, x in robel_c), abs=1e-3)
+    assert finger_contacts(old, mujoco.MjData(old), env.claw_qpos, OVERLAP) == []
+
+
+def test_mjx_finds_the_finger_contact_as_mujoco_c_does(env):
+    """Same touching geom pairs in both engines; depths within 2 mm (MJX's capsule-box is its own algorithm)."""
+    m = env.c_model()
+    d = mujoco.MjData(m)
+    d.qpos[env.claw_qpos] = OVERLAP
+    mujoco.mj_forward(m, d)
+    c_pairs = {tuple(sorted((int(d.contact[i].geom1), int(d.contact[i].geom2)))) for i in range(d.ncon)
+               if d.contact[i].dist < 0}
+    c_deepest = min(float(d.contact[i].dist) for i in range(d.ncon))
+    dx = jax.jit(mjx.forward)(mjx.put_model(m), mjx.put_data(m, d))
+    dist, geom = np.asarray(dx._impl.contact.dist), np.asarray(dx._impl.contact.geom)
+    mjx_pairs = {tuple(sorted(map(int, g))) for g, x in zip(geom, dist) if x < 0}
+    assert mjx_pairs == c_pairs and len(c_pairs) == 2
+    assert dist.min() == pytest.approx(c_deepest, abs=2e-3)
+
+
+def test_friction_parameter_moves_plastic_pairs_only(env):
+    m = env.model_with(env.default_params().replace(friction=jnp.float32(0.5)))
+    f = np.asarray(m.pair_friction[:, 0])
+    plastic = np.zeros(len(f), bool)
+    plastic[env.plastic_pairs] = True
+    assert plastic.sum() == 21 and np.all(f[plastic] == 0.5) and np.all(f[~plastic] == 1.0)
+
+
+def test_extract_drops_the_xml_declarations(tmp_path):
+    wheel = tmp_path / "robel-0.1.2-py3-none-any.whl"
+    body = "<!--\n licence\n -->\n\n<?xml version=\"1.0\"?>\n<mujoco model=\"x\"/>\n"
+    with zipfile.ZipFile(wheel, "w") as z:
+        z.writestr(robel.SCENE, body)
+        z.writestr("robel/robel-scenes/dclaw/meshes/a.stl", b"solid")
+        z.writestr("robel/dkitty/other.xml", "<?xml version=\"1.0\"?>")
+    root = tmp_path / "cache"
+    path = robel.extract(str(wheel), str(root))
+    text = open(path).read()
+    assert "<?xml" not in text and "<mujoco model=\"x\"/>" in text and "licence" in text
+    assert (root / "robel/robel-scenes/dclaw/meshes/a.stl").read_bytes() == b"solid"
+    assert not (root / "robel/dkitty").exists()
+
+
+def test_missing_or_broken_cache_is_a_one_line_error(tmp_path):
+    with pytest.raises(robel.MissingReference, match="python -m envs.robel") as e:
+        robel.load_model(str(tmp_path))
+    assert "\n" not in str(e.value)
+    broken = tmp_path / robel.SCENE
+    broken.parent.mkdir(parents=True)
+    broken.write_text("<mujoco><worldbody><geom type='mesh' mesh='nothing'/></worldbody></mujoco>")
+    with pytest.raises(robel.MissingReference, match="does not load") as e:
+        robel.load_model(str(tmp_path))
+    assert "\n" not in str(e.value)
+    assert robel.main(["--check", "--dir", str(tmp_path / "none")]) == 1
+
+
+def test_evaluate_refuses_robel_without_the_cache(tmp_path, monkeypatch, capsys):
+    import evaluate
+
+    monkeypatch.setenv("ADVJAX_ROBEL_DIR", str(tmp_path))
+    assert evaluate.main([str(tmp_path), "--sim2sim", "robel"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "python -m envs.robel" in err[0]
+
+
+def test_robel_gap_averages_disturbed_cells_only():
+    import evaluate
+
+    cell = lambda r, m: {"success_once": {"robel": r, "mjx": m}}  # noqa: E731
+    entry = {"alphas": [0.0, 0.5, 0.8], "zero": cell([0.0] * 3, [1.0] * 3),
+             "random": cell([1.0, 0.9, 0.5], [1.0, 1.0, 0.7]), "adversary": cell([0.2, 0.4, 0.1], [0.2, 0.4, 0.2])}
+    assert evaluate.robel_gap(entry) == pytest.approx(100 * (0.1 + 0.2 + 0.0 + 0.1) / 4)
