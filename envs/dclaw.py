@@ -42,9 +42,12 @@ PROFILES = {
     "faithful": PhysicsProfile(
         timestep=0.0025, n_substeps=40, iterations=50, ls_iterations=50, cone="elliptic", condim=4
     ),
-    # The cheapest settings whose trajectories stay close to faithful (benchmarks/physics_drift.py).
+    # The cheapest settings whose trajectories stay close to faithful (benchmarks/physics_drift.py). Of the
+    # 60 pairs' contact slots only the 24 deepest enter MJX's solver: at most 11 contacts were active at once
+    # in 310 episodes (benchmarks/robel_contacts.py --culling), so none that touches is dropped.
     "fast": PhysicsProfile(
-        timestep=0.005, n_substeps=20, iterations=5, ls_iterations=8, cone="pyramidal", condim=3
+        timestep=0.005, n_substeps=20, iterations=5, ls_iterations=8, cone="pyramidal", condim=3,
+        max_contact_points=24,
     ),
 }
 

@@ -113,6 +113,22 @@ def test_mjx_finds_the_finger_contact_as_mujoco_c_does(env):
     assert dist.min() == pytest.approx(c_deepest, abs=2e-3)
 
 
+def test_fast_keeps_the_touching_contacts_of_its_capped_solver_set():
+    """fast passes only the 24 deepest contact slots to MJX's solver; at the overlap pose (and the reset)
+    every touching contact of the uncapped model is among them."""
+    fast = envs.make("DClawTurnFixed", physics="fast")
+    assert fast.mj_model.nnumeric == 1 and fast.mj_model.numeric_data[0] == 24
+    d = mujoco.MjData(fast.mj_model)
+    d.qpos[fast.claw_qpos] = OVERLAP
+    mujoco.mj_forward(fast.mj_model, d)
+    touching = {tuple(sorted((int(d.contact[i].geom1), int(d.contact[i].geom2)))) for i in range(d.ncon)
+                if d.contact[i].dist < 0}
+    dx = jax.jit(mjx.forward)(fast.mjx_model, mjx.put_data(fast.mj_model, d))
+    dist, geom = np.asarray(dx._impl.contact.dist), np.asarray(dx._impl.contact.geom)
+    assert len(dist) == 24
+    assert {tuple(sorted(map(int, g))) for g, x in zip(geom, dist) if x < 0} == touching and touching
+
+
 def test_friction_parameter_moves_plastic_pairs_only(env):
     m = env.model_with(env.default_params().replace(friction=jnp.float32(0.5)))
     f = np.asarray(m.pair_friction[:, 0])
