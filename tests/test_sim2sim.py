@@ -146,8 +146,9 @@ def test_c_model_carries_profile_and_env_params(setup):
     # a changed task parameter reaches the C model (and env.mj_model itself is not modified)
     shifted = envs.make("DClawTurnFixed", physics=PHYSICS, friction=0.5, valve_damping=0.3)
     ms = shifted.c_model()
-    assert ms.pair_friction[0, 0] == 0.5 and ms.dof_damping[shifted.valve_dof] == pytest.approx(0.3)
-    assert shifted.mj_model.pair_friction[0, 0] == pytest.approx(0.2)
+    plastic = shifted.plastic_pairs[0]  # a fingertip-valve or fingertip-fingertip pair
+    assert ms.pair_friction[plastic, 0] == 0.5 and ms.dof_damping[shifted.valve_dof] == pytest.approx(0.3)
+    assert shifted.mj_model.pair_friction[plastic, 0] == pytest.approx(0.2)
 
 
 def test_same_actions_give_the_mjx_trajectory_and_negative_controls_break_it(setup, monkeypatch):
