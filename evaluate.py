@@ -17,6 +17,8 @@ import json
 import os
 import sys
 
+from advjax import compile_cache
+from advjax.compile_cache import NO_CACHE_HELP
 from advjax.plots import TWO_ARM_CONDITIONS
 
 
@@ -419,7 +421,10 @@ def main(argv=None):
     p.add_argument("--exploit-updates", type=int, default=64, help="adversary updates per rollout (default 64)")
     p.add_argument("--exploit-batch", type=int, default=256, help="adversary batch size (default 256)")
     p.add_argument("--exploit-hidden", default="256,256", help="adversary layer widths (default 256,256)")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help=NO_CACHE_HELP)
     args = p.parse_args(argv)
+    compile_cache.configure(enabled=not args.no_compile_cache)
     try:
         from advjax import disturbance
         from advjax.evaluation import (aggregate_seeds, evaluate_policies, format_seed_table, format_table,
