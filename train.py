@@ -31,10 +31,17 @@ import os
 import sys
 import time
 
+from advjax import compile_cache
+from advjax.compile_cache import NO_CACHE_HELP
+
 PRESETS = {
     "tiny": dict(num_envs=16, pro_rollouts=1, adv_rollouts=1, iterations=6, iterations_per_chunk=2,
                  updates_per_rollout=64, warmup_rollouts=1, buffer_capacity=32_768,
                  sac=dict(hidden=(64, 64), critic_hidden=(64, 64), batch_size=256)),
+    "cpu": dict(num_envs=16, pro_rollouts=1, adv_rollouts=1, iterations=400, iterations_per_chunk=10,
+                updates_per_rollout=320, warmup_rollouts=1, buffer_capacity=200_000, schedule="simultaneous",
+                n_step=3, sac=dict(hidden=(128, 128), critic_hidden=(128, 128), batch_size=256, actor_lr=1e-3,
+                                   critic_lr=1e-3, alpha_lr=1e-3, init_temperature=1.0)),
     "paper": dict(num_envs=100, pro_rollouts=1, adv_rollouts=1, iterations=250, iterations_per_chunk=10,
                   updates_per_rollout=4000, warmup_rollouts=3, buffer_capacity=1_000_000,
                   sac=dict(batch_size=256, actor_lr=3e-4, critic_lr=3e-4, alpha_lr=3e-4, gamma=0.99,
@@ -80,7 +87,8 @@ def parse_args(argv):
                    help="disturbance amplitude for adv-sac (default 0.6); several, comma-separated, train a population")
     p.add_argument("--seeds", type=int, default=None, metavar="N",
                    help="train N seeds (--seed .. --seed+N-1) of every alpha as one vmapped population")
-    p.add_argument("--preset", default="tiny", help=f"one of {', '.join(PRESETS)} (default tiny)")
+    p.add_argument("--preset", default=None,
+                   help=f"one of {', '.join(PRESETS)} (default: gpu where JAX sees a GPU, else cpu)")
     p.add_argument("--seed", type=int, default=None, help="PRNG seed (default 0)")
     p.add_argument("--out", default=None, help="run directory (default runs/<task>-<algo>-<preset>-s<seed>, or -pop for a population)")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR exactly")
@@ -116,7 +124,14 @@ def parse_args(argv):
                    help="stop cleanly (checkpoint kept) after the first chunk that ends past this wall-clock")
     p.add_argument("--eval-episodes", type=int, default=0,
                    help="after training, evaluate with this many episodes per condition (0: skip)")
+    p.add_argument("--target-episodes", type=int, default=16, metavar="N",
+                   help="after every chunk, evaluate the protagonist with N episodes per condition (one fixed key) "
+                        "and log the time to target; 0: no check (default 16)")
+    p.add_argument("--stop-at-target", action="store_true",
+                   help="end the run once the protagonist (every member of a population) reaches the target")
     p.add_argument("--quiet", action="store_true", help="print only the final summary")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help=NO_CACHE_HELP)
     p.add_argument("--devices", type=int, default=None,
                    help="spread envs, replay and batches over the first N devices (default: all of them)")
     p.add_argument("--impl", default="jax", choices=("jax", "warp"),
@@ -133,16 +148,32 @@ def parse_args(argv):
     return p.parse_args(argv)
 
 
+def default_preset(backend=None) -> str:
+    """The preset of a run without --preset: `gpu` where JAX's default backend (or `backend`) is a GPU,
+    else `cpu`."""
+    if backend is None:
+        import jax
+
+        backend = jax.default_backend()
+    return "gpu" if backend in ("gpu", "cuda", "rocm") else "cpu"
+
+
+def preset_name(args) -> str:
+    """--preset, or the machine's default_preset()."""
+    return args.preset or default_preset()
+
+
 def build_config(args):
     from advjax.sac import SACConfig
     from advjax.training import TrainConfig
 
-    if args.preset not in PRESETS:
-        raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
+    name = preset_name(args)
+    if name not in PRESETS:
+        raise UsageError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
     task = args.task or "DClawTurnFixed"
-    preset = dict(PRESETS[args.preset])
+    preset = dict(PRESETS[name])
     sac = dict(preset.pop("sac"))
-    per_task = dict(TASK_PRESETS.get(task, {}).get(args.preset, {}))
+    per_task = dict(TASK_PRESETS.get(task, {}).get(name, {}))
     sac.update(per_task.pop("sac", {}))
     adversary_sac = per_task.pop("adversary_sac", {})  # the adversary's own values, over the shared ones
     preset.update(TASK_DEFAULTS.get(task, {}), **per_task)
@@ -356,9 +387,62 @@ def format_population_line(m: dict, steps_per_s: float) -> str:
     return " | ".join(parts)
 
 
+class TargetWatch:
+    """Time to target: after every chunk, one jitted evaluation of every protagonist (`episodes` per
+    condition, advjax.evaluation.make_target_check), and for each member the first time it reached the
+    config's bar, in seconds since `clock_start` (a time.perf_counter() value)."""
+
+    def __init__(self, env, cfg, episodes: int, n_members: int, population: bool, clock_start: float):
+        from advjax.evaluation import make_target_check
+
+        self.cfg, self.episodes, self.clock_start = cfg, episodes, clock_start
+        self.check = make_target_check(env, cfg, episodes, population)
+        self.times = [None] * n_members
+
+    def __call__(self, ts) -> list:
+        """Each member's metrics-row fields: check/<condition> success rates and time_to_target_s (None
+        until reached)."""
+        import jax
+        import numpy as np
+
+        from advjax.evaluation import target_met
+
+        rates = jax.device_get(self.check(ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats))
+        now = time.perf_counter() - self.clock_start
+        met = np.atleast_1d(target_met(self.cfg, rates))
+        self.times = [now if t is None and m else t for t, m in zip(self.times, met)]
+        rows = [{f"check/{k}": float(np.atleast_1d(v)[i]) for k, v in rates.items()} for i in range(len(met))]
+        return [{**row, "time_to_target_s": t} for row, t in zip(rows, self.times)]
+
+    @property
+    def all_reached(self) -> bool:
+        return all(t is not None for t in self.times)
+
+
+def format_check_line(rows: list, episodes: int, target_alpha: float) -> str:
+    """The target check of one chunk: each condition's success (mean [min, max] over a population's
+    members) and how many members have reached the bar."""
+    import numpy as np
+
+    names = {"check/undisturbed": "undisturbed", "check/noise": f"noise a{target_alpha:g}",
+             "check/adversary": f"adversary a{target_alpha:g}"}
+    parts = []
+    for key, name in names.items():
+        if key in rows[0]:
+            v = 100 * np.asarray([r[key] for r in rows])
+            parts.append(f"{name} {v.mean():.0f}%" + (f" [{v.min():.0f}, {v.max():.0f}]" if len(rows) > 1 else ""))
+    times = [r["time_to_target_s"] for r in rows]
+    if len(rows) == 1:
+        state = f"target reached at {times[0]:.1f} s" if times[0] is not None else "target not reached"
+    else:
+        state = f"{sum(t is not None for t in times)}/{len(rows)} members at target"
+    return f"check ({episodes} episodes each): " + " | ".join(parts) + f"; {state}"
+
+
 def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max_chunks=None,
           quiet: bool = False, log=print, time_limit=None, devices=None, members=None, impl="jax",
-          warp_contacts_per_env=48, eval_episodes=0):
+          warp_contacts_per_env=48, eval_episodes=0, target_episodes=0, stop_at_target=False,
+          clock_start=None):
     """Runs (or resumes) training into `run_dir`; returns (final TrainState, list of per-iteration metrics).
 
     `devices`: spread the run over the first that many devices (default all; one device: no sharding).
@@ -366,6 +450,9 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
     at once: num_envs, or eval_episodes if larger, times the members).
     `members`: [(alpha, seed)] trains that population in one vmapped program (every TrainState leaf gets a
     leading member axis; metrics rows carry `member`, `alpha` and `seed`).
+    `target_episodes`: after every chunk, check the bar of time to target with that many episodes per
+    condition (TargetWatch; 0: no check); the last row of each chunk gets the check's fields, the time
+    counted from `clock_start` (default: this call). `stop_at_target`: end once every member has reached it.
     """
     import jax
     import numpy as np
@@ -378,7 +465,12 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
     from advjax.training import budget, make_trainer
 
     env_kwargs = {"physics": cfg.physics} if cfg.task != "PointReach" else {}
-    batch = max(cfg.num_envs, eval_episodes) * (len(members) if members else 1)
+    if stop_at_target and target_episodes < 1:
+        raise UsageError("--stop-at-target needs the target check; give --target-episodes >= 1")
+    if target_episodes < 0:
+        raise UsageError(f"--target-episodes must be >= 0, got {target_episodes}")
+    clock_start = time.perf_counter() if clock_start is None else clock_start
+    batch = max(cfg.num_envs, eval_episodes, target_episodes) * (len(members) if members else 1)
     env_kwargs.update(env_backend(cfg.task, impl, warp_contacts_per_env, batch))
     env = envs.make(cfg.task, **env_kwargs)
     if impl != "jax":
@@ -439,6 +531,7 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
     done_chunks = first(ts.iteration) // cfg.iterations_per_chunk
     n_members = len(members) if members else 1
     total_chunks = cfg.iterations // cfg.iterations_per_chunk
+    watch = TargetWatch(env, cfg, target_episodes, n_members, bool(members), clock_start) if target_episodes else None
     ran = 0
     with open(os.path.join(run_dir, "metrics.jsonl") if primary else os.devnull, "a") as jsonl:
         for c in range(done_chunks, total_chunks):
@@ -465,10 +558,12 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
                         f"last good checkpoint in {run_dir}/checkpoints is intact (lower the learning rates or "
                         f"enable --n-step/LayerNorm and resume)"
                     )
+            checked = watch(ts) if watch else [{}] * n_members
+            last = cfg.iterations_per_chunk - 1
             for j in range(cfg.iterations_per_chunk):
                 for i, m in enumerate(per_member):
                     row = {k: float(np.asarray(v)[j]) for k, v in m.items()}
-                    row.update(chunk_seconds=secs, steps_per_s=rate)
+                    row.update(chunk_seconds=secs, steps_per_s=rate, **(checked[i] if j == last else {}))
                     prefix = ""
                     if members:
                         row.update(member=i, alpha=members[i][0], seed=members[i][1])
@@ -476,16 +571,22 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
                     history.append(row)
                     jsonl.write(json.dumps(row) + "\n")
                     for k, v in row.items() if primary else ():
-                        writer.add_scalar(prefix + k, v, int(row["env_steps"]))
+                        if v is not None:
+                            writer.add_scalar(prefix + k, v, int(row["env_steps"]))
                     if not quiet and not members:
                         log(format_line(row, rate, env.episode_length))
                 if not quiet and members:
                     log(format_population_line({k: np.asarray(v)[:, j] for k, v in metrics.items()}, rate))
             jsonl.flush()
+            if watch and not quiet:
+                log(format_check_line(checked, target_episodes, cfg.target_alpha))
             ckpts.save(first(ts.iteration), ts)
             if primary:
                 export_all(run_dir, ts, cfg, env, members)
             ran += 1
+            if stop_at_target and watch.all_reached:
+                log(f"target reached after iteration {first(ts.iteration)}; stopped (--stop-at-target)")
+                break
     if primary:
         writer.close()
     return ts, history, env, trainer
@@ -510,8 +611,75 @@ def member_config(cfg, alpha, seed):
     return dataclasses.replace(cfg, alpha=alpha, seed=seed)
 
 
+def evaluate_after_training(env, trainer, ts, cfg, members, episodes, run_dir):
+    """--eval-episodes: the Table I conditions for every member, printed and written to run_dir/eval.json."""
+    from advjax.evaluation import evaluate_run_state, format_table
+    from advjax.population import member, member_name
+
+    results = []
+    for i, (alpha, seed) in enumerate(members or [(cfg.alpha, cfg.seed)]):
+        member_ts = member(ts, i, buffer=False) if members else ts
+        res = evaluate_run_state(env, trainer, member_ts, member_config(cfg, alpha, seed), episodes=episodes)
+        results.append({**res, "seed": seed})
+        if members:
+            print(f"## {member_name(alpha, seed)}")
+        print(format_table(res))
+    with open(os.path.join(run_dir, "eval.json"), "w") as f:
+        json.dump(results if members else results[0], f, indent=1)
+
+
+def run_summary(history, members, iteration, env_steps, seconds, check_episodes) -> dict:
+    """What the run reached (written to summary.json): per member the last target check's rates and the
+    time to target (None if never reached in this invocation); for the run, the time at which every member
+    had reached it."""
+    from advjax.population import member_name
+
+    rows = []
+    for i, (alpha, seed) in enumerate(members):
+        checks = [r for r in history if "time_to_target_s" in r and int(r.get("member", 0)) == i]
+        last = checks[-1] if checks else {}
+        rows.append({"name": member_name(alpha, seed), "alpha": alpha, "seed": seed,
+                     "time_to_target_s": last.get("time_to_target_s"),
+                     **{k.split("/", 1)[1] + "_success": v for k, v in last.items() if k.startswith("check/")}})
+    times = [r["time_to_target_s"] for r in rows]
+    return {"iteration": iteration, "env_steps": env_steps, "seconds": seconds, "check_episodes": check_episodes,
+            "time_to_target_s": max(times) if None not in times else None, "members": rows}
+
+
+def seconds_or_never(t) -> str:
+    return "not reached" if t is None else f"{t:.1f} s"
+
+
+def final_line(summary: dict, cfg, run_dir: str, population: bool) -> str:
+    """The last line of a run: how far it got, the protagonist's undisturbed success, its time to target,
+    where the run is, and the commands to evaluate and to continue it."""
+    import shlex
+
+    import numpy as np
+
+    from advjax.evaluation import UNDISTURBED_ALPHA
+
+    d = shlex.quote(run_dir)
+    parts = [f"trained to iteration {summary['iteration']} ({summary['env_steps']:,} env steps"
+             f"{' per member' if population else ''}) in {summary['seconds']:.1f} s"]
+    rates = [m["undisturbed_success"] for m in summary["members"] if "undisturbed_success" in m]
+    if rates:
+        v = 100 * np.asarray(rates)
+        spread = f" [{v.min():.0f}, {v.max():.0f}] over {len(v)} members" if population else ""
+        parts.append(f"success {v.mean():.0f}%{spread} under uniform noise at alpha {UNDISTURBED_ALPHA:g} "
+                     f"({summary['check_episodes']} episodes)")
+        parts.append(f"time to target{' (every member)' if population else ''} "
+                     f"{seconds_or_never(summary['time_to_target_s'])}")
+    more = "" if summary["iteration"] < cfg.iterations else f" --iterations {2 * cfg.iterations}"
+    parts.append(f"run in {run_dir}; evaluate: python evaluate.py {d} --episodes 100; "
+                 f"continue: python train.py --resume {d}{more}")
+    return "; ".join(parts)
+
+
 def main(argv=None):
+    started = time.perf_counter()  # time to target counts from here
     args = parse_args(argv)
+    compile_cache.configure(enabled=not args.no_compile_cache)
     if args.distributed or args.coordinator or args.num_processes is not None or args.process_id is not None:
         import jax
 
@@ -529,7 +697,7 @@ def main(argv=None):
             cfg = build_config(args)
             members = population_members(args, cfg)
             kind = "pop" if members else f"s{cfg.seed}"
-            run_dir = args.out or os.path.join("runs", f"{cfg.task}-{cfg.algo}-{args.preset}-{kind}")
+            run_dir = args.out or os.path.join("runs", f"{cfg.task}-{cfg.algo}-{preset_name(args)}-{kind}")
             save_buffer = not args.no_save_buffer
             if os.path.exists(os.path.join(run_dir, "config.json")):
                 raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
@@ -538,26 +706,18 @@ def main(argv=None):
                                           max_chunks=args.max_chunks, quiet=args.quiet,
                                           time_limit=args.time_limit, devices=args.devices, members=members,
                                           impl=args.impl, warp_contacts_per_env=args.warp_contacts_per_env,
-                                          eval_episodes=args.eval_episodes)
-        it, steps = first(ts.iteration), first(ts.env_steps)
-        who = f" for each of {len(members)} members" if members else ""
-        print(f"trained to iteration {it} ({steps:,} env steps{who}) in "
-              f"{time.perf_counter() - t0:.1f} s; checkpoints and policies in {run_dir}")
+                                          eval_episodes=args.eval_episodes, target_episodes=args.target_episodes,
+                                          stop_at_target=args.stop_at_target, clock_start=started)
+        summary = run_summary(history, members or [(cfg.alpha, cfg.seed)], first(ts.iteration),
+                              first(ts.env_steps), time.perf_counter() - t0, args.target_episodes)
+        with open(os.path.join(run_dir, "summary.json"), "w") as f:
+            json.dump(summary, f, indent=1)
         if args.eval_episodes:
-            from advjax.evaluation import evaluate_run_state, format_table
-            from advjax.population import member, member_name
-
-            results = []
-            for i, (alpha, seed) in enumerate(members or [(cfg.alpha, cfg.seed)]):
-                member_ts = member(ts, i, buffer=False) if members else ts
-                res = evaluate_run_state(env, trainer, member_ts, member_config(cfg, alpha, seed),
-                                         episodes=args.eval_episodes)
-                results.append({**res, "seed": seed})
-                if members:
-                    print(f"## {member_name(alpha, seed)}")
-                print(format_table(res))
-            with open(os.path.join(run_dir, "eval.json"), "w") as f:
-                json.dump(results if members else results[0], f, indent=1)
+            evaluate_after_training(env, trainer, ts, cfg, members, args.eval_episodes, run_dir)
+        if members:
+            for m in summary["members"]:
+                print(f"{m['name']}: time to target {seconds_or_never(m['time_to_target_s'])}")
+        print(final_line(summary, cfg, run_dir, population=bool(members)))
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -65,6 +65,43 @@ def evaluate_run_state(env, trainer, ts, cfg, episodes: int, alphas=TABLE_ALPHAS
     return {"task": cfg.task, "algo": cfg.algo, "train_alpha": cfg.alpha, **res}
 
 
+UNDISTURBED_ALPHA = 0.05  # noise this small reads as undisturbed (alpha 0 with a deterministic reset is one episode)
+
+
+def make_target_check(env, cfg, episodes: int, population: bool = False):
+    """(pro_params, adv_params, obs_stats) -> success_once rates of the protagonist, one fixed key, as a dict:
+    "undisturbed" (uniform noise at UNDISTURBED_ALPHA), "noise" (uniform noise at cfg.target_alpha) and, for
+    Adv-SAC, "adversary" (the run's own adversary at cfg.target_alpha). One jitted call; with `population`,
+    vmapped over a leading member axis of the parameters (each rate then [members])."""
+    evaluator = make_evaluator(env, cfg, episodes)
+    key = jax.random.key(0)
+    noise_alphas = jnp.asarray([UNDISTURBED_ALPHA, cfg.target_alpha], jnp.float32)
+
+    def check(pro_params, adv_params, obs_stats):
+        def rates(alphas, source):
+            return evaluator(pro_params, adv_params, obs_stats, alphas, key, source)["success_once"].mean(axis=-1)
+
+        noise = rates(noise_alphas, "random")
+        out = {"undisturbed": noise[0], "noise": noise[1]}
+        if cfg.algo == "adv-sac":
+            out["adversary"] = rates(noise_alphas[1:], "adversary")[0]
+        return out
+
+    return jax.jit(jax.vmap(check) if population else check)
+
+
+def target_met(cfg, rates: dict) -> np.ndarray:
+    """Whether the check's `rates` reach the bar of `cfg` (target_noise_success and, where the run has an
+    adversary, target_adversary_success), per member (a bool array; shape [] for a lone run). False where
+    the bar has no condition at all."""
+    bars = [("noise", cfg.target_noise_success), ("adversary", cfg.target_adversary_success)]
+    bars = [(name, bar) for name, bar in bars if bar is not None and name in rates]
+    met = np.ones(np.shape(rates["noise"]), bool) if bars else np.zeros(np.shape(rates["noise"]), bool)
+    for name, bar in bars:
+        met &= np.asarray(rates[name]) >= bar
+    return met
+
+
 def cell_format(metric: str):
     """How a table cell shows `metric`: success rates as whole percent, everything else with one decimal."""
     return (lambda v: f"{100 * v:.0f}%") if metric.startswith("success") else (lambda v: f"{v:.1f}")

@@ -80,6 +80,12 @@ class TrainConfig:
     schedule: str = "alternating"  # "alternating" (Algorithm 1) or "simultaneous" (both update every rollout)
     her_k: int = 4  # HER "future" relabelled goals per original for goal-conditioned tasks (0: no relabelling)
     seed: int = 0  # PRNG seed of the whole run
+    # The bar of time to target (train.py checks it after every chunk, advjax.evaluation.make_target_check):
+    # success_once of the deterministic protagonist at target_alpha under uniform noise and against the run's
+    # own adversary (Adv-SAC only); None leaves that condition out of the bar.
+    target_alpha: float = 0.8
+    target_noise_success: float | None = 0.95
+    target_adversary_success: float | None = 0.6
     protagonist: SACConfig = dataclasses.field(default_factory=SACConfig)  # protagonist hyperparameters
     adversary: SACConfig = dataclasses.field(default_factory=SACConfig)  # adversary hyperparameters
 
@@ -101,6 +107,11 @@ class TrainConfig:
         check(self.schedule in SCHEDULES,
               f"unknown schedule {self.schedule!r}; choose one of {', '.join(SCHEDULES)}")
         check(self.her_k >= 0, f"her_k must be >= 0, got {self.her_k}")
+        check(math.isfinite(self.target_alpha) and self.target_alpha >= 0,
+              f"target_alpha must be a finite number >= 0, got {self.target_alpha}")
+        for name in ("target_noise_success", "target_adversary_success"):
+            value = getattr(self, name)
+            check(value is None or 0 <= value <= 1, f"{name} must be a rate in [0, 1] or None, got {value}")
         for name in ("num_envs", "iterations", "iterations_per_chunk", "n_step"):
             check(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("pro_rollouts", "adv_rollouts", "updates_per_rollout", "warmup_rollouts"):

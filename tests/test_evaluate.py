@@ -13,8 +13,8 @@ import train as train_cli
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     d = str(tmp_path_factory.mktemp("eval") / "run")
-    assert train_cli.main(["--task", "PointReach", "--iterations", "2", "--num-envs", "8", "--out", d,
-                           "--quiet"]) == 0
+    assert train_cli.main(["--task", "PointReach", "--preset", "tiny", "--iterations", "2", "--num-envs", "8",
+                           "--out", d, "--quiet"]) == 0
     return d
 
 

@@ -44,11 +44,15 @@ def test_population_cli_exports_members_equal_to_lone_runs_and_resumes_exactly(t
 
     import train
 
-    common = ["--task", "PointReach", "--iterations", "4", "--quiet", "--seed", "1"]
+    common = ["--task", "PointReach", "--preset", "tiny", "--iterations", "4", "--quiet", "--seed", "1"]
     pop_dir, part_dir, lone_dir = tmp_path / "pop", tmp_path / "part", tmp_path / "lone"
     assert train.main(common + ["--alpha", "0.2,0.6", "--seeds", "2", "--out", str(pop_dir)]) == 0
     cfg = json.loads((pop_dir / "config.json").read_text())
     assert cfg["options"]["population"] == {"alphas": [0.2, 0.2, 0.6, 0.6], "seeds": [1, 2, 1, 2]}
+    summary = json.loads((pop_dir / "summary.json").read_text())  # time to target per member, and for all
+    assert [(m["alpha"], m["seed"]) for m in summary["members"]] == [(0.2, 1), (0.2, 2), (0.6, 1), (0.6, 2)]
+    times = [m["time_to_target_s"] for m in summary["members"]]
+    assert summary["time_to_target_s"] == (None if None in times else max(times))
     members = sorted(p.name for p in (pop_dir / "members").iterdir())
     assert members == ["a0.2-s1", "a0.2-s2", "a0.6-s1", "a0.6-s2"]
     rows = [json.loads(line) for line in (pop_dir / "metrics.jsonl").read_text().splitlines()]
@@ -84,8 +88,8 @@ def test_evaluate_population_run_members_seed_spread_and_exploitability(tmp_path
     import train
 
     run = tmp_path / "pop"
-    assert train.main(["--task", "PointReach", "--alpha", "0.5", "--seeds", "2", "--iterations", "2", "--quiet",
-                       "--out", str(run)]) == 0
+    assert train.main(["--task", "PointReach", "--preset", "tiny", "--alpha", "0.5", "--seeds", "2", "--iterations",
+                       "2", "--quiet", "--out", str(run)]) == 0
     out = tmp_path / "eval" / "t.json"
     assert evaluate.main([str(run), "--episodes", "16", "--alphas", "0,0.5", "--out", str(out), "--sweep",
                           "--sweep-max", "1", "--sweep-step", "0.5", "--exploit",

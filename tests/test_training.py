@@ -12,7 +12,7 @@ import pytest
 import envs
 import train as train_cli
 from advjax import checkpoint, disturbance
-from advjax.evaluation import evaluate_policies, make_evaluator
+from advjax.evaluation import evaluate_policies, make_evaluator, make_target_check, target_met
 from advjax.policy import load_policy
 from advjax.sac import SACConfig
 from advjax.training import TrainConfig, make_trainer
@@ -250,6 +250,69 @@ def test_fresh_adversary_exploits_frozen_protagonist_beyond_noise(learned):
     assert "alpha=0.5" in table and "| 2 |" in table
 
 
+# ---- time to target ---------------------------------------------------------------------------------------
+def test_target_check_is_evaluate_py_measurement_and_vmaps_over_members(learned):
+    cfg, ts, env = learned["adv-sac"]
+    cfg = dataclasses.replace(cfg, target_alpha=0.5)
+    got = jax.device_get(make_target_check(env, cfg, episodes=16)(ts.pro.actor_params, ts.adv.actor_params,
+                                                                   ts.obs_stats))
+    want = evaluate_policies(make_evaluator(env, cfg, episodes=16), ts.pro.actor_params, ts.adv.actor_params,
+                             ts.obs_stats, [0.05, 0.5], ["random", "adversary"])
+    assert got["undisturbed"] == pytest.approx(want["random"]["success_once"][0])
+    assert got["noise"] == pytest.approx(want["random"]["success_once"][1])
+    assert got["adversary"] == pytest.approx(want["adversary"]["success_once"][1])
+    # A population's check is each member's alone: here the SAC and the Adv-SAC protagonist, one adversary.
+    sac_pro = learned["sac"][1].pro.actor_params
+    stack = lambda *trees: jax.tree.map(lambda *x: jnp.stack(x), *trees)  # noqa: E731
+    pop = jax.device_get(make_target_check(env, cfg, episodes=16, population=True)(
+        stack(sac_pro, ts.pro.actor_params), stack(ts.adv.actor_params, ts.adv.actor_params),
+        stack(ts.obs_stats, ts.obs_stats)))
+    alone = jax.device_get(make_target_check(env, cfg, episodes=16)(sac_pro, ts.adv.actor_params, ts.obs_stats))
+    for k in got:
+        assert pop[k][0] == pytest.approx(alone[k]) and pop[k][1] == pytest.approx(got[k])
+
+
+def test_target_bar_needs_every_condition_it_names():
+    cfg = point_config(target_noise_success=0.9, target_adversary_success=0.5)
+    rates = {"undisturbed": np.array([1.0, 1.0, 1.0]), "noise": np.array([0.95, 0.95, 0.8]),
+             "adversary": np.array([0.5, 0.4, 0.9])}
+    assert target_met(cfg, rates).tolist() == [True, False, False]
+    assert target_met(dataclasses.replace(cfg, target_adversary_success=None), rates).tolist() == [True, True, False]
+    no_adversary = {k: v for k, v in rates.items() if k != "adversary"}  # normal SAC has no adversary to face
+    assert target_met(cfg, no_adversary).tolist() == [True, True, False]
+    assert not target_met(dataclasses.replace(cfg, target_noise_success=None, target_adversary_success=None),
+                          rates).any()
+    with pytest.raises(ValueError, match="target_noise_success"):
+        point_config(target_noise_success=1.5)
+
+
+def test_time_to_target_is_logged_and_stop_at_target_ends_the_run(tmp_path):
+    quiet = dict(quiet=True, log=lambda *a: None, target_episodes=8)
+    always = point_config(target_noise_success=0.0, target_adversary_success=None)
+    ts, hist, *_ = train_cli.train(always, str(tmp_path / "a"), stop_at_target=True, **quiet)
+    assert int(ts.iteration) == always.iterations_per_chunk < always.iterations  # stopped after the first check
+    assert hist[-1]["time_to_target_s"] > 0 and "time_to_target_s" not in hist[0]
+    never = point_config(target_noise_success=None, target_adversary_success=None)
+    ts, hist, *_ = train_cli.train(never, str(tmp_path / "b"), stop_at_target=True, **quiet)
+    assert int(ts.iteration) == never.iterations
+    checked = [r for r in hist if "time_to_target_s" in r]
+    assert len(checked) == never.iterations // never.iterations_per_chunk
+    assert all(r["time_to_target_s"] is None and 0 <= r["check/noise"] <= 1 for r in checked)
+    rows = [json.loads(line) for line in open(tmp_path / "b" / "metrics.jsonl")]
+    assert [r.get("time_to_target_s", "absent") for r in rows] == ["absent", None, "absent", None]
+    summary = train_cli.run_summary(hist, [(0.5, 0)], int(ts.iteration), int(ts.env_steps), 1.0, 8)
+    assert summary["time_to_target_s"] is None and summary["members"][0]["noise_success"] == checked[-1]["check/noise"]
+
+
+def test_population_time_to_target_is_when_the_last_member_got_there():
+    rows = [{"member": 0, "time_to_target_s": None}, {"member": 1, "time_to_target_s": 5.0},
+            {"member": 0, "time_to_target_s": 9.0, "check/noise": 1.0}, {"member": 1, "time_to_target_s": 5.0}]
+    summary = train_cli.run_summary(rows, [(0.6, 0), (0.6, 1)], 4, 100, 10.0, 8)
+    assert [m["time_to_target_s"] for m in summary["members"]] == [9.0, 5.0] and summary["time_to_target_s"] == 9.0
+    assert summary["members"][0]["noise_success"] == 1.0
+    assert train_cli.run_summary(rows[:2], [(0.6, 0), (0.6, 1)], 2, 50, 5.0, 8)["time_to_target_s"] is None
+
+
 def test_one_exploiter_serves_several_protagonists_with_one_compile(learned):
     from advjax.exploit import ExploitBudget, Exploiter, exploitability
 
@@ -283,6 +346,9 @@ def test_cli_bad_input_fails_fast_with_one_line(capsys, tmp_path):
     assert "larger than buffer_capacity" in _error(
         capsys, ["--batch-size", "512", "--buffer-capacity", "256", "--out", str(tmp_path / "x")], 2)
     assert "not a run directory" in _error(capsys, ["--resume", str(tmp_path / "missing")], 2)
+    assert "unknown preset 'big'" in _error(capsys, ["--preset", "big", "--out", str(tmp_path / "x")], 2)
+    assert "--target-episodes" in _error(capsys, ["--stop-at-target", "--target-episodes", "0", "--task",
+                                                  "PointReach", "--out", str(tmp_path / "x")], 2)
     assert not os.path.exists(tmp_path / "x")
 
 
@@ -311,7 +377,44 @@ def test_cli_warp_backend_refused_without_a_gpu_and_sized_for_every_env(capsys, 
     base = ["--impl", "warp", "--warp-contacts-per-env", "7", "--num-envs", "8"]
     assert "stop" in _error(capsys, [*base, "--out", str(tmp_path / "a")], 2)
     assert "stop" in _error(capsys, [*base, "--eval-episodes", "20", "--seeds", "3", "--out", str(tmp_path / "b")], 2)
-    assert asked == [("DClawTurnFixed", "warp", 7, 8), ("DClawTurnFixed", "warp", 7, 60)]
+    # The target check (16 episodes by default) steps more envs at once than the 8 of training.
+    assert asked == [("DClawTurnFixed", "warp", 7, 16), ("DClawTurnFixed", "warp", 7, 60)]
+
+
+def test_default_preset_is_gpu_where_jax_sees_a_gpu_else_cpu_and_an_explicit_preset_wins(monkeypatch):
+    build = lambda argv: train_cli.build_config(train_cli.parse_args(argv))  # noqa: E731
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert build([]) == build(["--preset", "gpu"]) != build(["--preset", "cpu"])
+    assert build(["--preset", "tiny"]).num_envs == train_cli.PRESETS["tiny"]["num_envs"]
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+    assert build([]) == build(["--preset", "cpu"]) != build(["--preset", "gpu"])
+    assert train_cli.preset_name(train_cli.parse_args([])) == "cpu"
+    assert train_cli.preset_name(train_cli.parse_args(["--preset", "paper"])) == "paper"
+
+
+def test_compile_cache_directory_and_both_clis_turn_it_off(monkeypatch, tmp_path):
+    import evaluate
+    from advjax import compile_cache
+
+    assert compile_cache.cache_dir({"JAX_COMPILATION_CACHE_DIR": "/a", "XDG_CACHE_HOME": "/x"}) == "/a"
+    assert compile_cache.cache_dir({"XDG_CACHE_HOME": "/x"}) == os.path.join("/x", "advjax", "jax")
+    assert compile_cache.cache_dir({}) == os.path.join(os.path.expanduser("~"), ".cache", "advjax", "jax")
+    names = ("jax_enable_compilation_cache", "jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
+    before = {n: getattr(jax.config, n) for n in names}
+    try:
+        d = str(tmp_path / "cache" / "jax")
+        assert compile_cache.configure(True, d) == d and os.path.isdir(d)
+        assert jax.config.jax_compilation_cache_dir == d and jax.config.jax_enable_compilation_cache
+        assert compile_cache.configure(False) is None and not jax.config.jax_enable_compilation_cache
+    finally:
+        for n, v in before.items():
+            jax.config.update(n, v)
+    calls = []
+    monkeypatch.setattr(compile_cache, "configure", lambda enabled=True, directory=None: calls.append(enabled))
+    assert train_cli.main(["--preset", "big"]) == 2 and train_cli.main(["--preset", "big", "--no-compile-cache"]) == 2
+    assert evaluate.main(["x", "--episodes", "0"]) == 2
+    assert evaluate.main(["x", "--episodes", "0", "--no-compile-cache"]) == 2
+    assert calls == [True, False, True, False]
 
 
 def test_cli_update_path_flags_reach_both_agents_and_the_adversary_lr_preset():
@@ -329,9 +432,18 @@ def test_cli_update_path_flags_reach_both_agents_and_the_adversary_lr_preset():
 
 def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, tmp_path):
     d = str(tmp_path / "run")
-    args = ["--task", "PointReach", "--iterations", "2", "--num-envs", "8", "--out", d, "--quiet"]
+    args = ["--task", "PointReach", "--preset", "tiny", "--iterations", "2", "--num-envs", "8", "--out", d,
+            "--quiet", "--target-episodes", "8"]
     assert train_cli.main(args) == 0
-    capsys.readouterr()
+    # The final line: the undisturbed read of the last check, the time to target, the run, what to do next.
+    out = capsys.readouterr().out.strip().splitlines()[-1:]
+    summary = json.loads(open(os.path.join(d, "summary.json")).read())
+    (only,) = summary["members"]
+    assert len(out) == 1 and out[0].startswith(f"trained to iteration 2 ({summary['env_steps']:,} env steps)")
+    assert f"success {100 * only['undisturbed_success']:.0f}% under uniform noise at alpha 0.05 (8 episodes)" in out[0]
+    assert f"time to target {train_cli.seconds_or_never(summary['time_to_target_s'])}" in out[0]
+    assert f"run in {d}; evaluate: python evaluate.py {d} --episodes 100" in out[0]
+    assert out[0].endswith(f"continue: python train.py --resume {d} --iterations 4")
     err = _error(capsys, ["--resume", d, "--num-envs", "16"], 2)
     assert "num_envs" in err
     # The agents' update-path flags are part of the config: asking for another on resume is refused.
