@@ -421,8 +421,7 @@ def main(argv=None):
     p.add_argument("--exploit-updates", type=int, default=64, help="adversary updates per rollout (default 64)")
     p.add_argument("--exploit-batch", type=int, default=256, help="adversary batch size (default 256)")
     p.add_argument("--exploit-hidden", default="256,256", help="adversary layer widths (default 256,256)")
-    p.add_argument("--no-compile-cache", action="store_true",
-                   help=NO_CACHE_HELP)
+    p.add_argument("--no-compile-cache", action="store_true", help=NO_CACHE_HELP)
     args = p.parse_args(argv)
     compile_cache.configure(enabled=not args.no_compile_cache)
     try:

@@ -6,9 +6,15 @@
     python train.py --task DoubleArmPick --algo adv-sac --preset gpu   # the adversary is the second robot
     python train.py --alpha 0.2,0.4,0.6,0.8 --seeds 4 --preset gpu --out runs/pop   # a population, one program
 
-Presets: `tiny` (default; a few minutes on a laptop CPU), `paper` (the paper's settings: 100-episode
-phases, batch 256, one update per env step, about 1M env steps per agent), `gpu` (the same env-step budget
-spread over 512 parallel envs with large batches). Every field of the preset can be overridden by a flag.
+Presets: `cpu` (the default without a GPU; D'Claw to a valve-turning protagonist in about 6 minutes on
+2 CPU cores), `gpu` (the default where JAX sees a GPU: the paper's
+env-step budget spread over 512 parallel envs with large batches), `paper` (the paper's settings: 100-episode
+phases, batch 256, one update per env step, about 1M env steps per agent), `tiny` (the tests' preset; a few
+CPU minutes). Every field of the preset can be overridden by a flag.
+
+Time to target: after every chunk the protagonist is evaluated (--target-episodes per condition, one fixed
+key) and the first time it reaches the bar (TrainConfig.target_*: by default at least 95 % success under
+uniform noise and 60 % against its own adversary, both at alpha 0.8) is logged; --stop-at-target ends there.
 
 DoubleArmPick (goal-conditioned, HER) trains in external mode, the adversary driving the second robot
 (normal SAC locks that robot at zero action), with the simultaneous schedule of the paper's two-robot code
@@ -38,10 +44,10 @@ PRESETS = {
     "tiny": dict(num_envs=16, pro_rollouts=1, adv_rollouts=1, iterations=6, iterations_per_chunk=2,
                  updates_per_rollout=64, warmup_rollouts=1, buffer_capacity=32_768,
                  sac=dict(hidden=(64, 64), critic_hidden=(64, 64), batch_size=256)),
-    "cpu": dict(num_envs=16, pro_rollouts=1, adv_rollouts=1, iterations=400, iterations_per_chunk=10,
-                updates_per_rollout=320, warmup_rollouts=1, buffer_capacity=200_000, schedule="simultaneous",
-                n_step=3, sac=dict(hidden=(128, 128), critic_hidden=(128, 128), batch_size=256, actor_lr=1e-3,
-                                   critic_lr=1e-3, alpha_lr=1e-3, init_temperature=1.0)),
+    "cpu": dict(num_envs=16, pro_rollouts=3, adv_rollouts=1, iterations=80, iterations_per_chunk=8,
+                updates_per_rollout=160, warmup_rollouts=1, buffer_capacity=200_000,
+                sac=dict(hidden=(64, 64), critic_hidden=(64, 64), layer_norm=True, batch_size=128, actor_lr=1e-3,
+                         critic_lr=1e-3, alpha_lr=1e-3, init_temperature=1.0)),
     "paper": dict(num_envs=100, pro_rollouts=1, adv_rollouts=1, iterations=250, iterations_per_chunk=10,
                   updates_per_rollout=4000, warmup_rollouts=3, buffer_capacity=1_000_000,
                   sac=dict(batch_size=256, actor_lr=3e-4, critic_lr=3e-4, alpha_lr=3e-4, gamma=0.99,
@@ -54,6 +60,7 @@ PRESETS = {
 
 # Per-task values that replace the preset's (the "sac" dict is merged into the preset's).
 TASK_PRESETS = {
+    "DClawTurnFixed": {"cpu": dict(sac=dict(target_entropy=-4.5))},  # -|A|/2 for the claw's 9 joints, as brax
     "DoubleArmPick": {
         "tiny": dict(num_envs=8, iterations=2, iterations_per_chunk=2, updates_per_rollout=16,
                      buffer_capacity=8 * 50 * 8, sac=dict(hidden=(64, 64), critic_hidden=(64, 64))),
@@ -70,8 +77,10 @@ TASK_PRESETS = {
     },
 }
 
-# Per-task defaults of fields that the presets do not set.
-TASK_DEFAULTS = {"DoubleArmPick": dict(disturbance_mode="external", schedule="simultaneous")}
+# Per-task defaults of fields that the presets do not set. DoubleArmPick's bar of time to target: at least 50 %
+# against its co-trained adversary (the second robot) at alpha 1, the paper's result there; no noise condition.
+TASK_DEFAULTS = {"DoubleArmPick": dict(disturbance_mode="external", schedule="simultaneous", target_alpha=1.0,
+                                       target_noise_success=None, target_adversary_success=0.5)}
 
 
 class UsageError(Exception):
@@ -130,8 +139,7 @@ def parse_args(argv):
     p.add_argument("--stop-at-target", action="store_true",
                    help="end the run once the protagonist (every member of a population) reaches the target")
     p.add_argument("--quiet", action="store_true", help="print only the final summary")
-    p.add_argument("--no-compile-cache", action="store_true",
-                   help=NO_CACHE_HELP)
+    p.add_argument("--no-compile-cache", action="store_true", help=NO_CACHE_HELP)
     p.add_argument("--devices", type=int, default=None,
                    help="spread envs, replay and batches over the first N devices (default: all of them)")
     p.add_argument("--impl", default="jax", choices=("jax", "warp"),
@@ -710,8 +718,11 @@ def main(argv=None):
                                           stop_at_target=args.stop_at_target, clock_start=started)
         summary = run_summary(history, members or [(cfg.alpha, cfg.seed)], first(ts.iteration),
                               first(ts.env_steps), time.perf_counter() - t0, args.target_episodes)
-        with open(os.path.join(run_dir, "summary.json"), "w") as f:
-            json.dump(summary, f, indent=1)
+        import jax
+
+        if jax.process_index() == 0:  # several hosts: process 0 writes, as for metrics
+            with open(os.path.join(run_dir, "summary.json"), "w") as f:
+                json.dump(summary, f, indent=1)
         if args.eval_episodes:
             evaluate_after_training(env, trainer, ts, cfg, members, args.eval_episodes, run_dir)
         if members:

@@ -424,6 +424,9 @@ def test_cli_update_path_flags_reach_both_agents_and_the_adversary_lr_preset():
     plain = train_cli.build_config(train_cli.parse_args([]))
     assert not plain.protagonist.fused_update and plain.adversary.compute_dtype == "float32"
     pick = train_cli.build_config(train_cli.parse_args(["--task", "DoubleArmPick", "--preset", "gpu"]))
+    # Time to target: DoubleArmPick's bar is its co-trained adversary alone, D'Claw's noise and adversary.
+    assert (pick.target_alpha, pick.target_noise_success, pick.target_adversary_success) == (1.0, None, 0.5)
+    assert (plain.target_alpha, plain.target_noise_success, plain.target_adversary_success) == (0.8, 0.95, 0.6)
     assert pick.adversary.actor_lr == pick.adversary.critic_lr == 1e-4 and pick.protagonist.actor_lr == 1e-3
     faster = train_cli.build_config(train_cli.parse_args(["--task", "DoubleArmPick", "--preset", "gpu",
                                                           "--adversary-lr", "3e-4"]))
