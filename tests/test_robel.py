@@ -114,10 +114,10 @@ def test_mjx_finds_the_finger_contact_as_mujoco_c_does(env):
 
 
 def test_fast_keeps_the_touching_contacts_of_its_capped_solver_set():
-    """fast passes only the 24 deepest contact slots to MJX's solver; at the overlap pose (and the reset)
+    """fast passes only the 16 deepest contact slots to MJX's solver; at the overlap pose (and the reset)
     every touching contact of the uncapped model is among them."""
     fast = envs.make("DClawTurnFixed", physics="fast")
-    assert fast.mj_model.nnumeric == 1 and fast.mj_model.numeric_data[0] == 24
+    assert fast.mj_model.nnumeric == 1 and fast.mj_model.numeric_data[0] == 16
     d = mujoco.MjData(fast.mj_model)
     d.qpos[fast.claw_qpos] = OVERLAP
     mujoco.mj_forward(fast.mj_model, d)
@@ -125,7 +125,7 @@ def test_fast_keeps_the_touching_contacts_of_its_capped_solver_set():
                 if d.contact[i].dist < 0}
     dx = jax.jit(mjx.forward)(fast.mjx_model, mjx.put_data(fast.mj_model, d))
     dist, geom = np.asarray(dx._impl.contact.dist), np.asarray(dx._impl.contact.geom)
-    assert len(dist) == 24
+    assert len(dist) == 16
     assert {tuple(sorted(map(int, g))) for g, x in zip(geom, dist) if x < 0} == touching and touching
 
 
