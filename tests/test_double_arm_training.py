@@ -202,7 +202,7 @@ def test_config_errors_are_one_line():
 
 
 def test_build_config_picks_external_simultaneous_for_double_arm():
-    args = train_cli.parse_args(["--task", "DoubleArmPick", "--algo", "sac"])
+    args = train_cli.parse_args(["--task", "DoubleArmPick", "--algo", "sac", "--preset", "tiny"])
     cfg = train_cli.build_config(args)
     assert (cfg.disturbance_mode, cfg.schedule, cfg.num_envs, cfg.buffer_capacity) == ("external", "simultaneous",
                                                                                         8, 3200)
