@@ -122,6 +122,9 @@ def parse_args(argv):
     p.add_argument("--schedule", default=None,
                    help="alternating (Algorithm 1) or simultaneous (both agents update after every rollout); "
                         "default simultaneous for DoubleArmPick, alternating otherwise")
+    p.add_argument("--update-every", type=int, default=None, metavar="K",
+                   help="interleaved updates: every K env steps of all envs, the learning agent(s) take their share "
+                        "of --updates-per-rollout (K divides the episode length; default 0: all after the rollout)")
     p.add_argument("--her-k", type=int, default=None, help="HER future goals per original (goal tasks; default 4)")
     p.add_argument("--normalize-obs", default=None, action=argparse.BooleanOptionalAction,
                    help="normalise each agent's observations with running statistics (default: the preset's)")
@@ -194,7 +197,7 @@ def build_config(args):
                  num_envs=args.num_envs, updates_per_rollout=args.updates_per_rollout,
                  buffer_capacity=args.buffer_capacity, physics=args.physics,
                  adversary_objective=args.adversary_objective, n_step=args.n_step, schedule=args.schedule,
-                 her_k=args.her_k, normalize_obs=args.normalize_obs)
+                 her_k=args.her_k, normalize_obs=args.normalize_obs, update_every=args.update_every)
     fields = {**preset, **{k: v for k, v in flags.items() if v is not None}}
     if args.iterations is not None and fields["iterations"] % fields["iterations_per_chunk"]:
         fields["iterations_per_chunk"] = math.gcd(fields["iterations"], fields["iterations_per_chunk"])
@@ -279,7 +282,7 @@ def resumed_config(args):
 
 
 _CONFIG_FLAGS = ("task", "algo", "alpha", "seed", "num_envs", "updates_per_rollout", "buffer_capacity",
-                 "physics", "adversary_objective", "n_step", "schedule", "her_k", "normalize_obs")
+                 "physics", "adversary_objective", "n_step", "schedule", "her_k", "normalize_obs", "update_every")
 # Flags that set a field of both agents' SACConfig.
 _AGENT_FLAGS = ("batch_size", "fused_update", "compute_dtype")
 
@@ -487,13 +490,11 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
     if members and (devices or 1) > 1:
         raise UsageError("population training runs on one device; pass --devices 1")
     mesh = make_device_mesh(1 if members else devices)  # None on one device: the single-device program
-    if mesh is None:
-        trainer = make_trainer(env, cfg)
-    else:
-        try:
-            trainer = make_trainer(env, cfg, mesh=mesh)
-        except ValueError as e:
-            raise UsageError(f"{e}; change it or pick another --devices") from None
+    try:
+        trainer = make_trainer(env, cfg) if mesh is None else make_trainer(env, cfg, mesh=mesh)
+    except ValueError as e:  # a config that does not fit the task (or the devices)
+        raise UsageError(f"{e}; change it or pick another --devices" if mesh is not None else str(e)) from None
+    if mesh is not None:
         log(f"data-parallel over {mesh.devices.size} devices ({jax.process_count()} process(es))")
     ckpts = checkpoint.Checkpoints(run_dir, include_buffer=save_buffer)  # saved jointly by every process
     primary = jax.process_index() == 0  # several hosts: only process 0 writes config, metrics and policies

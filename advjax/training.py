@@ -22,6 +22,11 @@ Schedules (`schedule`):
     many of the adversary (what the paper's code did for the two-robot task). An iteration is `pro_rollouts`
     such rollouts; `adv_rollouts` is unused, and both agents' env-step counters count every rollout.
 
+Interleaved updates (`update_every` = k > 0, either schedule): a rollout's T steps run in bursts of k; after
+each burst its transitions are stored and the learning agent(s) take updates_per_rollout * k / T updates, so
+later steps of the episode act with the updated policies. Episodes stay whole, so phases still end at episode
+ends, and the env keys are those of the un-interleaved rollout.
+
 External disturbance (`disturbance_mode="external"`): the adversary drives a second robot, the env action is
 concat(a_pro, alpha * a_adv), and the adversary acts on its own view `env.adversary_obs(state)` where the env
 has one. Training keeps alpha = 1 (the paper does not scale the other robot in training; alpha is a test-time
@@ -79,6 +84,10 @@ class TrainConfig:
     normalize_obs: bool = False  # normalise each agent's observations with running statistics (ObsStats)
     schedule: str = "alternating"  # "alternating" (Algorithm 1) or "simultaneous" (both update every rollout)
     her_k: int = 4  # HER "future" relabelled goals per original for goal-conditioned tasks (0: no relabelling)
+    # Interleaved updates: every update_every env steps of all envs, the rollout's steps so far are stored and the
+    # learning agent(s) take updates_per_rollout * update_every / episode_length updates; 0: all updates after
+    # the rollout. Episodes (and so phase boundaries) stay whole; needs one-step targets and a non-goal task.
+    update_every: int = 0
     seed: int = 0  # PRNG seed of the whole run
     # The bar of time to target (train.py checks it after every chunk, advjax.evaluation.make_target_check):
     # success_once of the deterministic protagonist at target_alpha under uniform noise and against the run's
@@ -114,7 +123,7 @@ class TrainConfig:
             check(value is None or 0 <= value <= 1, f"{name} must be a rate in [0, 1] or None, got {value}")
         for name in ("num_envs", "iterations", "iterations_per_chunk", "n_step"):
             check(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("pro_rollouts", "adv_rollouts", "updates_per_rollout", "warmup_rollouts"):
+        for name in ("pro_rollouts", "adv_rollouts", "updates_per_rollout", "warmup_rollouts", "update_every"):
             check(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
         check(
             self.iterations % self.iterations_per_chunk == 0,
@@ -271,6 +280,19 @@ def her_episode_slots(env, cfg: TrainConfig) -> int:
     return cfg.buffer_capacity // env.episode_length
 
 
+def check_interleaving(env, cfg: TrainConfig, goal_task: bool) -> None:
+    """update_every must split the episode, and the updates, into whole bursts of one-step transitions."""
+    k, T = cfg.update_every, env.episode_length
+    if not k:
+        return
+    if T % k or (cfg.updates_per_rollout * k) % T:
+        raise ValueError(f"update_every {k} must divide the episode length {T} and split updates_per_rollout "
+                         f"{cfg.updates_per_rollout} evenly over its {T // k if T % k == 0 else T / k:g} bursts")
+    if goal_task or cfg.n_step > 1:
+        raise ValueError(f"update_every needs one-step targets (n_step 1) and a task without HER replay, not "
+                         f"{cfg.task} with n_step {cfg.n_step}; use update_every 0")
+
+
 def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
     """Builds the pure functions of a run on `env` (an advjax env object).
 
@@ -281,6 +303,7 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
     goal_task = is_goal_task(env)
     if goal_task and cfg.n_step > 1:
         raise ValueError(f"n_step {cfg.n_step} is not supported with HER (goal-conditioned {cfg.task}); use 1")
+    check_interleaving(env, cfg, goal_task)
     if sharding.is_sharded(mesh):
         sharding.check_divisible("num_envs", cfg.num_envs, mesh)
         if goal_task:
@@ -360,6 +383,10 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
         )
         return sharding.constrain_train_state(ts, mesh)
 
+    def reset_all(key, env_params=None):
+        reset = env.reset if env_params is None else (lambda k: env.reset(k, env_params))
+        return batch_split(jax.vmap(reset)(jax.random.split(key, B)))
+
     def rollout(pro_params, adv_params, obs_stats, alpha, key, source: str, deterministic: bool = False,
                 random_protagonist: bool = False, env_params=None, adversary_deterministic=None,
                 capture=None) -> Rollout:
@@ -369,11 +396,17 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
         of one env State returning a pytree; when given, `Rollout.captured` stacks it for the reset state and
         after every step, [T + 1, B, ...].
         """
-        adv_det = deterministic if adversary_deterministic is None else adversary_deterministic
         k_reset, k_steps = jax.random.split(key)
-        reset = env.reset if env_params is None else (lambda k: env.reset(k, env_params))
-        states = batch_split(jax.vmap(reset)(jax.random.split(k_reset, B)))
+        _, r = run_steps(reset_all(k_reset, env_params), jax.random.split(k_steps, T), pro_params, adv_params,
+                         obs_stats, alpha, source, deterministic, random_protagonist, adversary_deterministic,
+                         capture)
+        return r
 
+    def run_steps(states, step_keys, pro_params, adv_params, obs_stats, alpha, source: str,
+                  deterministic: bool = False, random_protagonist: bool = False, adversary_deterministic=None,
+                  capture=None):
+        """len(step_keys) steps of the whole batch from `states`: (the states after them, their Rollout)."""
+        adv_det = deterministic if adversary_deterministic is None else adversary_deterministic
         adv_view = (lambda s: jax.vmap(env.adversary_obs)(s)) if own_adv_obs else (lambda s: s.obs)  # noqa: E731
 
         def body(s, k):
@@ -394,17 +427,16 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
             extra += (jax.vmap(capture)(s),) if capture is not None else (None,)
             return s, (a_pro, a_adv, s.reward, s.obs, s.terminated, s.metrics, *extra)
 
-        first_obs = states.obs
-        _, (a_pro, a_adv, reward, next_obs, terminated, metrics, achieved, desired, adv_next, captured) = (
-            jax.lax.scan(body, states, jax.random.split(k_steps, T)))
+        last, (a_pro, a_adv, reward, next_obs, terminated, metrics, achieved, desired, adv_next, captured) = (
+            jax.lax.scan(body, states, step_keys))
         if capture is not None:
             captured = jax.tree.map(lambda first, rest: jnp.concatenate([first[None], rest], axis=0),
                                     jax.vmap(capture)(states), captured)
         shift = lambda first, nxt: jnp.concatenate([first[None], nxt[:-1]], axis=0)  # noqa: E731
-        obs = shift(first_obs, next_obs)
+        obs = shift(states.obs, next_obs)
         adv_obs = shift(adv_view(states), adv_next) if own_adv_obs else None
-        return Rollout(obs, a_pro, a_adv, reward, next_obs, terminated, metrics, achieved, desired, adv_obs,
-                       adv_next, captured)
+        return last, Rollout(obs, a_pro, a_adv, reward, next_obs, terminated, metrics, achieved, desired, adv_obs,
+                             adv_next, captured)
 
     def store_episodes(ts: TrainState, r: Rollout) -> TrainState:
         check_her_slots()
@@ -425,9 +457,10 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
                               cfg.protagonist.gamma)
         rows = Stored(obs=n.obs, a_pro=n.action, a_adv=r.a_adv, reward=n.reward, discount=n.discount,
                       next_obs=n.next_obs)
-        rows = batch_split(jax.tree.map(lambda x: x.reshape(T * B, *x.shape[2:]), rows))
+        count = r.reward.shape[0] * B  # a whole rollout, or one burst of an interleaved one
+        rows = batch_split(jax.tree.map(lambda x: x.reshape(count, *x.shape[2:]), rows))
         ts = ts.replace(buffer=replay.insert(ts.buffer, rows), obs_stats=update_stats(ts.obs_stats, r.obs, r.obs),
-                        env_steps=ts.env_steps + T * B)
+                        env_steps=ts.env_steps + count)
         return sharding.constrain_train_state(ts, mesh)  # buffer rows stay split, the rest replicated
 
     def batch_for(row: Stored, learner: str, obs_stats) -> Transition:
@@ -440,7 +473,7 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
         return Transition(obs=normalize(row.obs, obs_stats, learner), action=action, reward=reward,
                           discount=row.discount, next_obs=normalize(row.next_obs, obs_stats, learner))
 
-    def learn(ts: TrainState, learner: str, key: jax.Array):
+    def learn(ts: TrainState, learner: str, key: jax.Array, n_updates: int):
         agent, sac = (ts.pro, pro) if learner == "pro" else (ts.adv, adv)
         batch_size = (cfg.protagonist if learner == "pro" else cfg.adversary).batch_size
 
@@ -461,30 +494,58 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
             # partitioned gradients are per-device partial sums all-reduced: gradients averaged over devices.
             return sac.update(a, batch_split(sample(k_sample)), k_update)
 
-        agent, metrics = jax.lax.scan(body, agent, jax.random.split(key, cfg.updates_per_rollout))
+        agent, metrics = jax.lax.scan(body, agent, jax.random.split(key, n_updates))
         metrics = jax.tree.map(jnp.mean, metrics)
         return (ts.replace(pro=agent) if learner == "pro" else ts.replace(adv=agent)), metrics
 
+    def learn_step(ts: TrainState, learner: str, key: jax.Array, n_updates: int):
+        """n_updates of `learner` ("pro", "adv", or "both": the protagonist, then the adversary): (ts, losses of
+        each agent that learned, by "pro"/"adv")."""
+        if learner != "both":
+            ts, losses = learn(ts, learner, key, n_updates)
+            return ts, {learner: losses}
+        k_pro, k_adv = jax.random.split(key)
+        ts, pro_losses = learn(ts, "pro", k_pro, n_updates)
+        ts, adv_losses = learn(ts, "adv", k_adv, n_updates)
+        return ts, {"pro": pro_losses, "adv": adv_losses}
+
+    def interleaved(ts: TrainState, learner: str, k_roll: jax.Array, k_learn: jax.Array):
+        """One rollout in bursts of update_every steps, each stored and followed by its share of the updates;
+        the same env keys as `rollout`. (ts, the whole Rollout, losses averaged over the bursts)."""
+        bursts = T // cfg.update_every
+        k_reset, k_steps = jax.random.split(k_roll)
+        step_keys = jax.random.split(k_steps, T).reshape(bursts, cfg.update_every)
+
+        def burst(carry, xs):
+            ts, states = carry
+            keys, k = xs
+            states, r = run_steps(states, keys, ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, ts.alpha,
+                                  cfg.train_source)
+            ts, losses = learn_step(store(ts, r), learner, k, cfg.updates_per_rollout // bursts)
+            return (ts, states), (r, losses)
+
+        (ts, _), (r, losses) = jax.lax.scan(burst, (ts, reset_all(k_reset)),
+                                            (step_keys, jax.random.split(k_learn, bursts)))
+        return ts, jax.tree.map(lambda x: x.reshape(T, *x.shape[2:]), r), jax.tree.map(jnp.mean, losses)
+
     def rollout_and_learn(ts: TrainState, learner: str):
         key, k_roll, k_learn = jax.random.split(ts.key, 3)
-        r = rollout(ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, ts.alpha, k_roll,
-                    cfg.train_source)
-        ts = store(ts.replace(key=key), r)
+        ts = ts.replace(key=key)
+        if cfg.update_every:
+            ts, r, losses = interleaved(ts, learner, k_roll, k_learn)
+        else:
+            r = rollout(ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, ts.alpha, k_roll, cfg.train_source)
+            ts, losses = learn_step(store(ts, r), learner, k_learn, cfg.updates_per_rollout)
         steps = T * B
         summary = jax.tree.map(jnp.mean, episode_summary(r))
-        if learner == "both":  # simultaneous schedule: the protagonist, then the adversary
-            k_pro, k_adv = jax.random.split(k_learn)
-            ts, pro_losses = learn(ts, "pro", k_pro)
-            ts, adv_losses = learn(ts, "adv", k_adv)
+        if learner == "both":  # simultaneous schedule: both agents' counters count the rollout
             ts = ts.replace(pro_env_steps=ts.pro_env_steps + steps, adv_env_steps=ts.adv_env_steps + steps)
-            return ts, {**{f"pro/{k}": v for k, v in {**summary, **pro_losses}.items()},
-                        **{f"adv/{k}": v for k, v in {**summary, **adv_losses}.items()}}
-        ts, losses = learn(ts, learner, k_learn)
+            return ts, {f"{who}/{k}": v for who in ("pro", "adv") for k, v in {**summary, **losses[who]}.items()}
         if learner == "pro":
             ts = ts.replace(pro_env_steps=ts.pro_env_steps + steps)
         else:
             ts = ts.replace(adv_env_steps=ts.adv_env_steps + steps)
-        return ts, {**summary, **losses}
+        return ts, {**summary, **losses[learner]}
 
     def phase(ts: TrainState, learner: str, n_rollouts: int):
         ts, m = jax.lax.scan(lambda s, _: rollout_and_learn(s, learner), ts, None, length=n_rollouts)

@@ -105,6 +105,37 @@ def test_evaluator_vmap_over_alpha_equals_each_alpha_alone(point_trainer):
     np.testing.assert_allclose(np.asarray(many["return"][0]), np.asarray(zero["return"][0]), rtol=1e-6)
 
 
+def test_interleaved_updates_keep_the_rollout_and_act_on_updates_within_the_episode():
+    env = envs.make("PointReach")  # 10 steps per episode
+
+    def first_chunk(**kw):
+        tr = make_trainer(env, point_config(iterations=2, **kw))
+        ts = jax.jit(tr.warmup)(jax.jit(tr.init)(jax.random.key(0)))
+        return jax.device_get(jax.jit(tr.train_chunk)(ts))
+
+    # Without updates, bursts of 5 steps are the same rollout: the same rows stored, the same metrics.
+    (whole, m_whole), (split, m_split) = first_chunk(updates_per_rollout=0), first_chunk(updates_per_rollout=0,
+                                                                                          update_every=5)
+    assert leaves_equal(whole.buffer, split.buffer)
+    np.testing.assert_array_equal(m_whole["pro/return"], m_split["pro/return"])
+    for schedule in ("alternating", "simultaneous"):
+        plain, _ = first_chunk(updates_per_rollout=8, schedule=schedule)
+        inter, m = first_chunk(updates_per_rollout=8, schedule=schedule, update_every=5)
+        # The same number of updates (two bursts of 4 per rollout) ...
+        assert int(inter.pro.steps) == int(plain.pro.steps) == 16 and int(inter.adv.steps) == int(plain.adv.steps)
+        assert np.isfinite(m["pro/critic_loss"]).all()
+        # ... and the first protagonist rollout (rows 160..319, after the warm-up's) acts alike until the first
+        # burst's updates, then with the updated policy.
+        first, second = slice(160, 240), slice(240, 320)
+        a_plain, a_inter = plain.buffer.data.a_pro, inter.buffer.data.a_pro
+        np.testing.assert_array_equal(a_inter[first], a_plain[first])
+        assert not np.allclose(a_inter[second], a_plain[second])
+    with pytest.raises(ValueError, match="update_every 3 must divide the episode length 10"):
+        make_trainer(env, point_config(update_every=3))
+    with pytest.raises(ValueError, match="n_step"):
+        make_trainer(env, point_config(update_every=5, n_step=2))
+
+
 # ---- determinism and resume ------------------------------------------------------------------------------
 def test_same_seed_same_metrics_and_resume_equals_uninterrupted(tmp_path):
     cfg = point_config()
@@ -346,6 +377,8 @@ def test_cli_bad_input_fails_fast_with_one_line(capsys, tmp_path):
     assert "larger than buffer_capacity" in _error(
         capsys, ["--batch-size", "512", "--buffer-capacity", "256", "--out", str(tmp_path / "x")], 2)
     assert "not a run directory" in _error(capsys, ["--resume", str(tmp_path / "missing")], 2)
+    assert "update_every 3 must divide" in _error(capsys, ["--task", "PointReach", "--update-every", "3", "--out",
+                                                          str(tmp_path / "x")], 2)
     assert "unknown preset 'big'" in _error(capsys, ["--preset", "big", "--out", str(tmp_path / "x")], 2)
     assert "--target-episodes" in _error(capsys, ["--stop-at-target", "--target-episodes", "0", "--task",
                                                   "PointReach", "--out", str(tmp_path / "x")], 2)
