@@ -90,7 +90,8 @@ class UsageError(Exception):
 def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", default=None, help="DClawTurnFixed (default) or PointReach (a tiny test task)")
+    p.add_argument("--task", default=None,
+                   help="DClawTurnFixed (default), DoubleArmPick, or PointReach (a tiny test task)")
     p.add_argument("--algo", default=None, help="adv-sac (default) or sac (adversary locked to zero)")
     p.add_argument("--alpha", default=None,
                    help="disturbance amplitude for adv-sac (default 0.6); several, comma-separated, train a population")
@@ -483,7 +484,10 @@ def train(cfg, run_dir: str, resume: bool = False, save_buffer: bool = True, max
     clock_start = time.perf_counter() if clock_start is None else clock_start
     batch = max(cfg.num_envs, eval_episodes, target_episodes) * (len(members) if members else 1)
     env_kwargs.update(env_backend(cfg.task, impl, warp_contacts_per_env, batch))
-    env = envs.make(cfg.task, **env_kwargs)
+    try:
+        env = envs.make(cfg.task, **env_kwargs)
+    except ValueError as e:  # e.g. an unknown --physics profile: a usage error like every other bad flag
+        raise UsageError(str(e)) from None
     if impl != "jax":
         log(f"MJX backend {impl}, contact capacity {env_kwargs['warp_naconmax']:,} "
             f"({warp_contacts_per_env} x {batch} envs)")

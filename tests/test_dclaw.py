@@ -1,6 +1,7 @@
 """DClawTurnFixed: the spec's numbers, MJX against MuJoCo C, action mapping, rewards, batching."""
 
 import math
+import os
 
 import jax
 import jax.numpy as jnp
@@ -262,3 +263,13 @@ def test_brax_adapter_runs_under_brax_training_wrappers(fast):
     s0 = jax.jit(ev.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
     s1 = jax.jit(ev.step)(s0, actions)
     assert set(s1.metrics) == set(s0.metrics) and "reward" in s1.metrics
+
+
+def test_importing_the_packages_prints_nothing():
+    """mujoco.mjx's notice about the absent optional Warp backend does not reach the user's terminal."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", "import envs, advjax.training"], capture_output=True, text=True,
+                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert done.returncode == 0 and done.stdout == ""

@@ -501,3 +501,16 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
     bad_policy.write_bytes(b"garbage")
     with pytest.raises(ValueError, match="not a readable advjax policy"):
         load_policy(str(bad_policy))
+
+
+def test_unknown_physics_is_a_usage_error_and_help_lists_every_task(tmp_path, capsys):
+    import envs
+
+    assert train_cli.main(["--preset", "tiny", "--physics", "nope", "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown physics profile 'nope'" in err[0]
+    assert not (tmp_path / "d" / "config.json").exists()
+    with pytest.raises(SystemExit):
+        train_cli.parse_args(["--help"])
+    out = capsys.readouterr().out
+    assert all(name in out for name in envs.task_names())
