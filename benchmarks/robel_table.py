@@ -5,8 +5,8 @@ For every policy in the JSON (its `run` names the protagonist export; the advers
 or `--adversary`), every disturbed cell (uniform noise and the adversary, alpha > 0) runs on ROBEL 0.1.2's model
 (`python -m envs.robel` fetches it) with the same number of episodes, and the mean |ROBEL - MJX| is reported.
 
-    python benchmarks/robel_table.py results/dclaw_pop_contacts_h200/table1_pop_adv_sac.json \
-        --root results/dclaw_pop_contacts_h200 --out results/dclaw_pop_contacts_h200/robel_vs_mjx.json
+    python benchmarks/robel_table.py results/dclaw_pop_contacts_h200/table1_pop_sac.json \
+        --runs results/dclaw_pop_contacts_h200/pop --adversary ADV.npz --out robel_vs_mjx_sac.json
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("table", help="an evaluate.py JSON of DClawTurnFixed policies")
-    p.add_argument("--root", default=".", help="folder the JSON's run paths are relative to (default .)")
+    p.add_argument("--runs", default="runs", help="the folder the JSON's run paths call runs/ (default runs)")
     p.add_argument("--adversary", default=None, help="adversary export for every policy (default: its own)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per cell (default: the JSON's)")
     p.add_argument("--seed", type=int, default=0, help="seed of the disturbances")
@@ -44,7 +44,8 @@ def main(argv=None):
     adv_alphas = {float(a) for a in args.adversary_alphas.split(",")}
     rows = []
     for res in json.load(open(args.table)):
-        pro_path = os.path.join(args.root, res["run"])
+        run = res["run"]
+        pro_path = os.path.join(args.runs, run[len("runs/"):]) if run.startswith("runs/") else run
         adv_path = args.adversary or pro_path.replace("protagonist", "adversary")
         pro, adv = load_policy(pro_path), load_policy(adv_path) if os.path.exists(adv_path) else None
         for source in ("random", "adversary"):
