@@ -20,8 +20,9 @@ import orbax.checkpoint as ocp
 from flax import serialization
 
 from advjax.policy import export_policy
-from advjax.sac import SACConfig
-from advjax.training import NORM_CLIP, TrainConfig, TrainState
+from advjax.config import SACConfig, TrainConfig
+from advjax.acting import NORM_CLIP
+from advjax.types import TrainState
 
 # Fields a resumed run may change; every other field must match the checkpoint's config.
 RESUMABLE_CHANGES = ("iterations",)
@@ -35,6 +36,11 @@ def config_from_dict(d: dict) -> TrainConfig:
     d = dict(d)
     for who in ("protagonist", "adversary"):
         sac = dict(d[who])
+        if "alpha_lr" in sac:  # configs written before the temperature's fields were named for it
+            sac["temperature_lr"] = sac.pop("alpha_lr")
+        # and before the SAC objective took the adversary objective's names
+        sac["objective"] = {"max": "consistent", "min_literal": "literal"}.get(sac.get("objective"),
+                                                                             sac.get("objective", "consistent"))
         sac["hidden"], sac["critic_hidden"] = tuple(sac["hidden"]), tuple(sac["critic_hidden"])
         d[who] = SACConfig(**sac)
     return TrainConfig(**d)
@@ -63,6 +69,16 @@ def incompatible_fields(saved: TrainConfig, requested: TrainConfig) -> list[str]
     return [k for k in a if k not in RESUMABLE_CHANGES and a[k] != b[k]]
 
 
+# AgentState fields as checkpoints before the rename of the SAC temperature's fields called them.
+OLD_AGENT_NAMES = {"log_temperature": "log_alpha", "temperature_opt_state": "alpha_opt_state"}
+
+
+def _renamed(tree: dict, names: dict) -> dict:
+    """`tree` (a TrainState's state dict) with both agents' fields renamed by `names`."""
+    agents = {who: {names.get(k, k): v for k, v in tree[who].items()} for who in ("pro", "adv")}
+    return {**tree, **agents}
+
+
 def _to_tree(ts: TrainState, include_buffer: bool) -> dict:
     tree = serialization.to_state_dict(ts.replace(key=jax.random.key_data(ts.key)))
     if not include_buffer:
@@ -87,6 +103,9 @@ class Checkpoints:
         self.manager.save(step, args=ocp.args.StandardSave(_to_tree(ts, self.include_buffer)))
         self.manager.wait_until_finished()
 
+    def _restore(self, step: int, target: dict) -> dict:
+        return self.manager.restore(step, args=ocp.args.StandardRestore(target))
+
     def restore(self, template: TrainState) -> TrainState:
         """The latest checkpoint, shaped like `template` (a freshly initialised state of the same config).
 
@@ -97,12 +116,16 @@ class Checkpoints:
             raise ValueError("no checkpoint to resume from in this run directory")
         target = _to_tree(template, self.include_buffer)
         try:
-            restored = self.manager.restore(step, args=ocp.args.StandardRestore(target))
+            restored = self._restore(step, target)
         except Exception as e:  # noqa: BLE001 - orbax raises many types for damaged or mismatched files
-            raise ValueError(
-                f"checkpoint {step} cannot be restored into this config ({type(e).__name__}: "
-                f"{str(e).splitlines()[0][:200]}); it is corrupt or was made with another config"
-            ) from None
+            try:  # a checkpoint written before the temperature's fields were named for it
+                restored = _renamed(self._restore(step, _renamed(target, OLD_AGENT_NAMES)),
+                                    {v: k for k, v in OLD_AGENT_NAMES.items()})
+            except Exception:  # noqa: BLE001
+                raise ValueError(
+                    f"checkpoint {step} cannot be restored into this config ({type(e).__name__}: "
+                    f"{str(e).splitlines()[0][:200]}); it is corrupt or was made with another config"
+                ) from None
         if not self.include_buffer:
             restored["buffer"] = serialization.to_state_dict(template.buffer)
         with_key_data = template.replace(key=jax.random.key_data(template.key))

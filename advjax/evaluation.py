@@ -14,17 +14,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from advjax.training import episode_summary, make_trainer
+from advjax.acting import episode_summary, make_acting
 
 TABLE_ALPHAS = (0.0, 0.5, 0.8, 1.0)  # the paper's Table I amplitudes
 
 
 def make_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = False):
     """(pro_params, adv_params, obs_stats, alphas [A], key, source) -> dict of [A, episodes] arrays."""
-    trainer = make_trainer(env, dataclasses.replace(cfg, num_envs=episodes))
+    rollout = make_acting(env, cfg, episodes).rollout
 
     def one(pro_params, adv_params, obs_stats, alpha, key, source):
-        r = trainer.rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True,
+        r = rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True,
                             adversary_deterministic=adversary_deterministic)
         out = episode_summary(r)
         if "valve_angle" in r.metrics:
@@ -56,7 +56,7 @@ def evaluate_policies(evaluator, pro_params, adv_params, obs_stats, alphas, sour
     return out
 
 
-def evaluate_run_state(env, trainer, ts, cfg, episodes: int, alphas=TABLE_ALPHAS, seed=0) -> dict:
+def evaluate_run_state(env, ts, cfg, episodes: int, alphas=TABLE_ALPHAS, seed=0) -> dict:
     """The protagonist of a run under no disturbance, uniform noise and the run's own adversary."""
     evaluator = make_evaluator(env, cfg, episodes)
     sources = ["zero", "random"] + (["adversary"] if cfg.algo == "adv-sac" else [])
@@ -144,10 +144,10 @@ def make_mismatch_evaluator(env, cfg, episodes: int, adversary_deterministic: bo
     `env_params` is a batch of the task's traced parameters (e.g. DClawParams with leading axis G): the whole
     grid is one vmapped, compiled call, since the parameters are traced model fields.
     """
-    trainer = make_trainer(env, dataclasses.replace(cfg, num_envs=episodes))
+    rollout = make_acting(env, cfg, episodes).rollout
 
     def one(pro_params, adv_params, obs_stats, env_params, alpha, key, source):
-        r = trainer.rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True,
+        r = rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True,
                             adversary_deterministic=adversary_deterministic, env_params=env_params)
         return episode_summary(r)
 

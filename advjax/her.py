@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from advjax.sac import Transition
+from advjax.types import Objective, Replay, Role, Transition
 
 
 @struct.dataclass
@@ -86,9 +86,15 @@ def draw(key: jax.Array, size: jax.Array, episode_length: int, batch_size: int, 
     return Draws(episode, t, relabel, jnp.minimum(future, episode_length - 1))
 
 
+def append_goal(obs: jax.Array, goal: jax.Array) -> jax.Array:
+    return jnp.concatenate([obs, goal], axis=-1)
+
+
 def sample(buf: EpisodeBuffer, key: jax.Array, batch_size: int, relabel_prob: float,
-           compute_reward: Callable, gamma: float, learner: str = "pro") -> Transition:
-    """A SAC batch with goals relabelled by the "future" strategy; obs and next_obs get the goal appended.
+           compute_reward: Callable, gamma: float, learner: str = Role.PRO,
+           join_goal: Callable = append_goal) -> Transition:
+    """A SAC batch with goals relabelled by the "future" strategy; obs and next_obs get the goal joined
+    (`join_goal(obs, goal)`, the env's layout of an agent's input; by default appended).
 
     Episodes only truncate, so every transition bootstraps (discount gamma). The adversary's reward is the
     negated relabelled reward; it sees its own observations (`adv_obs`, `adv_next_obs`) where they are stored.
@@ -100,16 +106,58 @@ def sample(buf: EpisodeBuffer, key: jax.Array, batch_size: int, relabel_prob: fl
     goal = jnp.where(d.relabel[:, None], future_goal, step.desired_goal)
     reward = compute_reward(step.achieved_next, goal)
     obs, next_obs = step.obs, step.next_obs
-    if learner == "adv":
+    if learner == Role.ADV:
         reward, action = -reward, step.a_adv
         if step.adv_obs is not None:
             obs, next_obs = step.adv_obs, step.adv_next_obs
     else:
         action = step.a_pro
     return Transition(
-        obs=jnp.concatenate([obs, goal], axis=-1),
+        obs=join_goal(obs, goal),
         action=action,
         reward=reward.astype(jnp.float32),
         discount=jnp.full((batch_size,), gamma, jnp.float32),
-        next_obs=jnp.concatenate([next_obs, goal], axis=-1),
+        next_obs=join_goal(next_obs, goal),
     )
+
+
+def her_replay(env, cfg, size, batch_split=lambda tree: tree) -> Replay:
+    """HER's episode buffer as the run's replay: `cfg.buffer_capacity // episode_length` episode slots, the
+    goals kept apart from the observations (the env's `split_goal` / `join_goal` know its layout), samples
+    relabelled with `cfg.her_k` future goals per original. `size`: advjax.acting.sizes of the run."""
+    T, B = env.episode_length, cfg.num_envs
+    relabel_prob = relabel_probability(cfg.her_k)
+
+    def slots() -> int:
+        n = cfg.buffer_capacity // T
+        if n < B:
+            raise ValueError(f"buffer_capacity {cfg.buffer_capacity} holds {n} episodes of {T} steps, fewer than "
+                             f"num_envs {B}; use buffer_capacity >= {B * T}")
+        return n
+
+    def init() -> EpisodeBuffer:
+        bare, goal = jnp.zeros(size.obs - size.goal, jnp.float32), jnp.zeros(size.goal, jnp.float32)
+        adv_bare = jnp.zeros(size.adv_obs - size.goal, jnp.float32) if size.own_adv_obs else None
+        example = GoalStep(obs=bare, next_obs=bare, achieved_next=goal, desired_goal=goal,
+                           a_pro=jnp.zeros(size.pro_action, jnp.float32),
+                           a_adv=jnp.zeros(size.adv_action, jnp.float32), adv_obs=adv_bare, adv_next_obs=adv_bare)
+        return init_episode_buffer(example, slots(), T)
+
+    def insert(buf: EpisodeBuffer, r) -> EpisodeBuffer:
+        slots()
+        bare = lambda x: None if x is None else env.split_goal(x)[0]  # noqa: E731
+        steps = GoalStep(obs=bare(r.obs), next_obs=bare(r.next_obs), achieved_next=r.achieved_goal,
+                         desired_goal=r.desired_goal, a_pro=r.a_pro, a_adv=r.a_adv, adv_obs=bare(r.adv_obs),
+                         adv_next_obs=bare(r.adv_next_obs))
+        episodes = batch_split(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), steps))  # [B, T, ...]
+        return insert_episodes(buf, episodes)
+
+    def sample_for(buf: EpisodeBuffer, key: jax.Array, learner) -> Transition:
+        agent = cfg.protagonist if learner == Role.PRO else cfg.adversary
+        batch = sample(buf, key, agent.batch_size, relabel_prob, env.compute_reward, agent.gamma, learner,
+                       env.join_goal)
+        if learner == Role.ADV and cfg.adversary_objective == Objective.LITERAL:  # the critic keeps r
+            batch = batch.replace(reward=-batch.reward)
+        return batch
+
+    return Replay(init=init, insert=insert, sample=sample_for)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from advjax.sac import Transition
+from advjax.types import Transition
 
 
 def _shift(x: jax.Array, k: int, fill) -> jax.Array:

@@ -1,12 +1,15 @@
 """A small, self-contained policy export: NumPy arrays plus a JSON header, loadable without JAX or flax.
 
-    export_policy("run/policy_protagonist.npz", actor_params, obs_stats, meta)
+    export_policy("run/policy_protagonist.npz", actor_params, obs_mean, obs_std, meta)
     policy = load_policy("run/policy_protagonist.npz")
     action = policy(obs)            # deterministic tanh(mean), NumPy in, NumPy out
 
 Evaluation in plain MuJoCo and deployment on hardware use this file; it holds the actor's hidden layers, its
-mean head, the observation normaliser (identity when training did not normalise; `meta["obs_clip"]` bounds
-the normalised input when it did) and a `meta` dict (task, role, sizes, the training config's hash).
+mean head and its log-std head (for sampling the tanh-Gaussian, e.g. a deployed adversary), the observation
+normaliser (obs_mean, obs_std: zeros and ones when training did not normalise) and a JSON header: the
+format tag, the number of hidden layers and `meta`. Training's exports (`advjax.checkpoint.export_policies`)
+put in `meta` the task, physics profile, algo, alpha, disturbance mode, seed, iteration, env steps,
+observation size and role, and `obs_clip` (the bound of the normalised input) when training normalised.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import numpy as np
 FORMAT = "advjax-policy-v1"
 
 
-def _actor_layers(actor_params) -> tuple[list, tuple]:
+def _actor_layers(actor_params) -> tuple[list, tuple, tuple]:
     p = actor_params["params"]
     mlp = p["MLP_0"]
     if any(not k.startswith("Dense_") for k in mlp):

@@ -12,16 +12,20 @@ program, and `jax.vmap` of the trainer's pure functions turns N runs into one:
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from advjax.types import Trainer, TrainState
+
 
 class Population(NamedTuple):
-    init: Any  # (keys [N], alphas [N]) -> TrainState with leading axis N
-    warmup: Any  # TrainState[N] -> TrainState[N]
-    train_chunk: Any  # TrainState[N] -> (TrainState[N], metrics [N, iterations_per_chunk])
+    """A trainer's pure functions vmapped over members, built by make_population."""
+
+    init: Callable[[jax.Array, jax.Array], TrainState]  # (keys [N], alphas [N]) -> TrainState, leading axis N
+    warmup: Callable[[TrainState], TrainState]  # TrainState[N] -> TrainState[N]
+    train_chunk: Callable[[TrainState], tuple[TrainState, dict]]  # -> (TrainState[N], metrics [N, iterations])
 
 
 def member_name(alpha: float, seed: int) -> str:
@@ -34,7 +38,7 @@ def member_keys(seeds) -> jax.Array:
     return jnp.stack([jax.random.key(int(s)) for s in seeds])
 
 
-def make_population(trainer) -> Population:
+def make_population(trainer: Trainer) -> Population:
     def init(keys, alphas):
         ts = jax.vmap(trainer.init)(keys)
         return ts.replace(alpha=jnp.asarray(alphas, jnp.float32))

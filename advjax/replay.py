@@ -14,6 +14,10 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from advjax import her
+from advjax.nstep import nstep_transitions
+from advjax.types import Objective, Replay, Role, Stored, Transition
+
 PyTree = Any
 
 
@@ -86,3 +90,46 @@ def sample(state: ReplayState, key: jax.Array, batch_size: int) -> PyTree:
     """
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(state.size, 1))
     return jax.tree.map(lambda buf: buf[idx], state.data)
+
+
+def flat_replay(cfg, size, batch_split=lambda tree: tree) -> Replay:
+    """The ring of n-step `Stored` rows (both players' actions per row) of `cfg.buffer_capacity` rows.
+    `size`: advjax.acting.sizes of the run; `batch_split` lays stored rows out over a device mesh."""
+    if size.own_adv_obs:
+        raise ValueError("the flat replay stores the protagonist's observations only; an adversary with its own "
+                         "view needs a goal-conditioned task's episode buffer")
+
+    def init():
+        zeros = lambda n: jnp.zeros(n, jnp.float32)  # noqa: E731
+        example = Stored(obs=zeros(size.obs), a_pro=zeros(size.pro_action), a_adv=zeros(size.adv_action),
+                         reward=zeros(()), discount=zeros(()), next_obs=zeros(size.obs))
+        return init_replay(example, cfg.buffer_capacity)
+
+    def insert_rollout(buf, r) -> ReplayState:
+        n = nstep_transitions(r.obs, r.a_pro, r.reward, r.next_obs, r.terminated, cfg.n_step,
+                              cfg.protagonist.gamma)
+        rows = Stored(obs=n.obs, a_pro=n.action, a_adv=r.a_adv, reward=n.reward, discount=n.discount,
+                      next_obs=n.next_obs)
+        count = r.reward.shape[0] * r.reward.shape[1]  # a whole rollout, or one burst of an interleaved one
+        return insert(buf, batch_split(jax.tree.map(lambda x: x.reshape(count, *x.shape[2:]), rows)))
+
+    def sample_for(buf, key, learner) -> Transition:
+        if learner == Role.PRO:
+            row = sample(buf, key, cfg.protagonist.batch_size)
+            action, reward = row.a_pro, row.reward
+        else:
+            row = sample(buf, key, cfg.adversary.batch_size)
+            action = row.a_adv
+            # Consistent: SAC on -r. Literal: the critic keeps the protagonist's reward r.
+            reward = -row.reward if cfg.adversary_objective == Objective.CONSISTENT else row.reward
+        return Transition(obs=row.obs, action=action, reward=reward, discount=row.discount, next_obs=row.next_obs)
+
+    return Replay(init=init, insert=insert_rollout, sample=sample_for)
+
+
+def make_replay(env, cfg, size, batch_split=lambda tree: tree) -> Replay:
+    """The run's replay, chosen once: HER's episode buffer for goal-conditioned tasks (envs with a pure
+    `compute_reward`), else the flat ring."""
+    if hasattr(env, "compute_reward"):
+        return her.her_replay(env, cfg, size, batch_split)
+    return flat_replay(cfg, size, batch_split)

@@ -10,8 +10,10 @@ and settings (`model="robel"`, `envs.robel`), the reference the env's contact se
 Everything task-side is the env's own: the observation, metrics and reward are `envs.dclaw.observe`,
 `task_metrics` and `task_reward` with NumPy as the array module, the action mapping is
 `envs.dclaw.action_to_ctrl(..., xp=np)` (as in the deploy loop), the disturbance is
-`advjax.deploy.task.Disturbance`, and on advjax's model the profile, substep count, task parameters
+`advjax.disturbance.Disturbance`, and on advjax's model the profile, substep count, task parameters
 (`env.c_model()`) and reset state (`env.c_reset_data`) come from `envs.make("DClawTurnFixed", physics=...)`.
+The MJX side (`mjx_success`) steps the env with the same NumPy policy and disturbance on the host; the deploy
+CLI uses it too, next to the bus's success.
 
     python -c "from advjax.sim2sim import compare; print(compare('run/policy_protagonist.npz', 'random', 0.6, 20))"
 """
@@ -24,7 +26,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from advjax.deploy import task
+from advjax.disturbance import Disturbance, Source, host_source
 from envs import dclaw
 from envs.dclaw import action_to_ctrl
 
@@ -69,7 +71,7 @@ def c_model(env, model: str = "advjax") -> CModel:
     raise ValueError(f"unknown C model {model!r}; choose one of {', '.join(MODELS)}")
 
 
-def mujoco_c_episodes(policy, disturbance: task.Disturbance, episodes: int, physics: str = "faithful",
+def mujoco_c_episodes(policy, disturbance: Disturbance, episodes: int, physics: str = "faithful",
                       episode_length: int | None = None, n_substeps: int | None = None,
                       trajectories: bool = False, task_overrides: dict | None = None, model: str = "advjax",
                       substep_hook: Callable | None = None) -> dict:
@@ -93,8 +95,9 @@ def mujoco_c_episodes(policy, disturbance: task.Disturbance, episodes: int, phys
     n_sub = cm.n_substeps if n_substeps is None else int(n_substeps)
     cfg = env.config
     cq, cd, vq = cm.claw_qpos, cm.claw_dof, cm.valve_qpos
+    range_low, range_high = dclaw.joint_ranges()
     logic = dict(target_angle=cfg.target_angle, success_threshold=cfg.success_threshold,
-                 range_low=task.RANGE_LOW, range_high=task.RANGE_HIGH, xp=np)
+                 range_low=range_low, range_high=range_high, xp=np)
     success_once, success_final, returns, valves, claws, rewards = [], [], [], [], [], []
     for _ in range(episodes):
         d = cm.reset()
@@ -145,8 +148,46 @@ def mujoco_c_episodes(policy, disturbance: task.Disturbance, episodes: int, phys
     return out
 
 
-def _disturbance(source: str, alpha: float, adversary, seed: int) -> task.Disturbance:
-    return task.Disturbance(source, alpha, adversary, np.random.default_rng(seed))
+def mjx_success(policy, disturbance: Disturbance, episodes: int, physics: str = "fast",
+                episode_length: int | None = None) -> dict:
+    """Success of `policy` under `disturbance` over `episodes` MJX episodes (stepped one env at a time).
+
+    One compiled step serves every episode; the policy and the disturbance run in NumPy on the host exactly
+    as in `mujoco_c_episodes` and the deploy loop (same seed, so the same random disturbances).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    env = _env(physics, episode_length)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    first = reset(jax.random.key(0))  # the reset is deterministic: one state serves every episode
+    success_once, success_final, returns, valves = [], [], [], []
+    for _ in range(episodes):
+        s, ret = first, 0.0
+        valve = [float(s.data.qpos[env.valve_qpos])]
+        for _ in range(env.episode_length):
+            obs = np.asarray(s.obs)
+            a_pro = np.asarray(policy(obs), np.float64)
+            _, a_exec = disturbance.executed(a_pro, obs)
+            s = step(s, jnp.asarray(a_exec, jnp.float32))
+            ret += float(s.reward)
+            valve.append(float(s.metrics["valve_angle"]))
+        success_once.append(float(s.metrics["success_once"]) > 0)
+        success_final.append(float(s.metrics["success"]) > 0)
+        returns.append(ret)
+        valves.append(valve)
+    return {
+        "episodes": episodes,
+        "physics": physics,
+        "success_once": float(np.mean(success_once)),
+        "success_final": float(np.mean(success_final)),
+        "mean_return": float(np.mean(returns)),
+        "valve": valves,  # [episodes][T + 1]
+    }
+
+
+def _disturbance(source: str, alpha: float, adversary, seed: int) -> Disturbance:
+    return Disturbance(source, alpha, adversary, np.random.default_rng(seed))
 
 
 def compare(policy_path: str, source: str, alpha: float, episodes: int, adversary_path: str | None = None,
@@ -154,16 +195,14 @@ def compare(policy_path: str, source: str, alpha: float, episodes: int, adversar
             episode_length: int | None = None) -> dict:
     """The policy at `policy_path` under the same disturbance in MuJoCo C (`physics`) and MJX (`mjx_physics`).
 
-    `source` is "none", "random" or "adversary" (then `adversary_path` is an exported adversary, sampled from
+    `source` is "zero", "random" or "adversary" (then `adversary_path` is an exported adversary, sampled from
     its tanh-Gaussian as in the deploy loop); each side gets its own `Disturbance` seeded with `seed`, so both
     draw the same random numbers. Bad arguments raise ValueError before any simulation runs.
     """
-    from advjax.deploy.compare import mjx_success
     from advjax.policy import load_policy
 
-    if source not in task.DISTURBANCES:
-        raise ValueError(f"unknown disturbance {source!r}; choose one of {', '.join(task.DISTURBANCES)}")
-    if source == "adversary" and adversary_path is None:
+    source = host_source(source)
+    if source == Source.ADVERSARY and adversary_path is None:
         raise ValueError("source 'adversary' needs adversary_path (an exported adversary policy)")
     policy = load_policy(policy_path)
     adversary = load_policy(adversary_path) if adversary_path is not None else None
@@ -175,7 +214,7 @@ def compare(policy_path: str, source: str, alpha: float, episodes: int, adversar
         "task": TASK,
         "policy": policy_path,
         "adversary": adversary_path,
-        "source": source,
+        "source": str(source),
         "alpha": float(alpha),
         "seed": seed,
         "episodes": episodes,

@@ -29,7 +29,6 @@ import os
 _GL_CHOSEN = "MUJOCO_GL" in os.environ  # the user's choice, kept as is
 os.environ.setdefault("MUJOCO_GL", "egl")  # mujoco reads it when first imported
 
-import dataclasses  # noqa: E402
 import functools  # noqa: E402
 import shutil  # noqa: E402
 import subprocess  # noqa: E402
@@ -38,7 +37,7 @@ import jax  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from advjax.training import episode_summary, is_goal_task, make_trainer  # noqa: E402
+from advjax.acting import episode_summary, is_goal_task, make_acting  # noqa: E402
 
 
 
@@ -132,11 +131,11 @@ def capture_fn(env):
 def make_recorder(env, cfg, episodes: int, adversary_deterministic: bool = False):
     """A jitted (pro_params, adv_params, obs_stats, alpha, key, source) -> (captured [T+1, B, ...], summary [B]);
     `source` is static, alpha traced. Cached per (env, cfg, episodes, adversary_deterministic)."""
-    trainer = make_trainer(env, dataclasses.replace(cfg, num_envs=episodes))
+    rollout = make_acting(env, cfg, episodes).rollout
     capture = capture_fn(env)
 
     def run(pro_params, adv_params, obs_stats, alpha, key, source):
-        r = trainer.rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True,
+        r = rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True,
                             adversary_deterministic=adversary_deterministic, capture=capture)
         return r.captured, episode_summary(r)
 

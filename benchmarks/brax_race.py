@@ -90,7 +90,7 @@ sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
 import envs  # noqa: E402
 import train as advjax_train  # noqa: E402
 from envs.brax_env import BraxAdapter  # noqa: E402
-from advjax.training import normalize_obs  # noqa: E402
+from advjax.acting import normalize_obs  # noqa: E402
 
 GPU_PRESET = advjax_train.PRESETS["gpu"]
 
@@ -136,7 +136,7 @@ def run_advjax(args, env, gups: int, buffer_rows: int):
             "--num-envs", str(args.num_envs), "--batch-size", str(args.batch_size),
             "--updates-per-rollout", str(gups * T), "--iterations", str(iterations),
             "--buffer-capacity", str(buffer_rows)]
-    if args.task != "PointReach":
+    if envs.has_physics(args.task):
         argv += ["--physics", args.physics]
     cfg = advjax_train.build_config(advjax_train.parse_args(argv))
     logs = []
@@ -287,7 +287,7 @@ def main(argv=None):
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
 
-    env = envs.make(args.task, physics=args.physics) if args.task != "PointReach" else envs.make(args.task)
+    env = envs.make_run_env(args.task, args.physics)
     T = env.episode_length
     per_step = preset_updates_per_env_step(T)
     gups = args.grad_updates_per_step or max(1, round(per_step * args.num_envs))

@@ -29,7 +29,8 @@ sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
 import envs  # noqa: E402
 from advjax.sac import SACConfig  # noqa: E402
 from advjax.sharding import make_mesh, shard_train_state  # noqa: E402
-from advjax.training import TrainConfig, make_trainer  # noqa: E402
+from advjax.config import TrainConfig
+from advjax.training import make_trainer  # noqa: E402
 
 
 def base_config(args) -> TrainConfig:
@@ -116,7 +117,7 @@ def main(argv=None):
     counts = [n for n in args.devices if 1 <= n <= len(available)]
     skipped = [n for n in args.devices if n not in counts]
     cfg = base_config(args)
-    env = envs.make(cfg.task, **({} if cfg.task == "PointReach" else {"physics": cfg.physics}))
+    env = envs.make_run_env(cfg.task, cfg.physics)
     results = {"device": str(available[0].device_kind), "available_devices": len(available),
                "platform": platform.platform(), "jax": jax.__version__, "task": cfg.task, "algo": cfg.algo,
                "scaling": args.scaling, "config": dataclasses.asdict(cfg), "skipped_device_counts": skipped,

@@ -25,11 +25,12 @@ def probe(path: str, episodes: int, seed: int = 0) -> dict:
     import jax.numpy as jnp
 
     import envs
-    import evaluate
-    from advjax.sac import SACConfig, make_sac
-    from advjax.training import normalize_obs
+    from advjax import runs
+    from advjax.config import SACConfig
+    from advjax.sac import make_sac
+    from advjax.acting import normalize_obs
 
-    pol = evaluate.load(path)
+    pol = runs.load(path)
     if pol.task != "DoubleArmPick":
         raise ValueError(f"{path} is a {pol.task} policy; the probe needs a DoubleArmPick protagonist")
     env = envs.make("DoubleArmPick", physics=pol.physics)
@@ -73,11 +74,11 @@ def main(argv=None) -> int:
     if args.episodes < 1:
         print("error: --episodes must be >= 1", file=sys.stderr)
         return 2
-    import evaluate
+    from advjax.runs import UsageError
 
     try:
         res = probe(args.policy, args.episodes, args.seed)
-    except (ValueError, evaluate.UsageError) as e:
+    except (ValueError, UsageError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.out:

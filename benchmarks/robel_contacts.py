@@ -122,11 +122,11 @@ class CullingRanks:
 
 def run_condition(policy, source, alpha, adversary, episodes, seed, counter, model="robel"):
     from advjax import sim2sim
-    from advjax.deploy import task
+    from advjax.disturbance import Disturbance
 
     results = []
     for e in range(episodes):
-        dist = task.Disturbance(source, alpha, adversary, np.random.default_rng(seed + e))
+        dist = Disturbance(source, alpha, adversary, np.random.default_rng(seed + e))
         out = sim2sim.mujoco_c_episodes(policy, dist, 1, model=model, substep_hook=counter)
         counter.end_episode()
         results.append(out["success_once"])

@@ -21,6 +21,19 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
+def run_cell(cell) -> dict:
+    """One disturbed cell on ROBEL's model: the row with its `robel` success rate."""
+    from advjax.disturbance import Disturbance
+    from advjax.policy import load_policy
+    from advjax.sim2sim import mujoco_c_episodes
+
+    row, pro_path, adv_path, seed = cell
+    adv = load_policy(adv_path) if adv_path else None
+    dist = Disturbance(row["source"], row["alpha"], adv, np.random.default_rng(seed))
+    c = mujoco_c_episodes(load_policy(pro_path), dist, row["episodes_robel"], model="robel")
+    return {**row, "robel": c["success_once"]}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("table", help="an evaluate.py JSON of DClawTurnFixed policies")
@@ -30,11 +43,9 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0, help="seed of the disturbances")
     p.add_argument("--adversary-alphas", default="0.5,0.8",
                    help="the adversary's cells (default 0.5,0.8; noise runs at every alpha > 0 of the table)")
+    p.add_argument("--jobs", type=int, default=1, help="cells run at once, one process each (default 1)")
     p.add_argument("--out", required=True, help="JSON of the cells and the mean gap")
     args = p.parse_args(argv)
-    from advjax.deploy.task import Disturbance
-    from advjax.policy import load_policy
-    from advjax.sim2sim import mujoco_c_episodes
     from envs import robel
 
     try:
@@ -42,25 +53,34 @@ def main(argv=None):
     except robel.MissingReference as e:
         sys.exit(f"error: {e}")
     adv_alphas = {float(a) for a in args.adversary_alphas.split(",")}
-    rows = []
+    cells = []
     for res in json.load(open(args.table)):
         run = res["run"]
         pro_path = os.path.join(args.runs, run[len("runs/"):]) if run.startswith("runs/") else run
         adv_path = args.adversary or pro_path.replace("protagonist", "adversary")
-        pro, adv = load_policy(pro_path), load_policy(adv_path) if os.path.exists(adv_path) else None
+        has_adv = os.path.exists(adv_path)
         for source in ("random", "adversary"):
-            if source not in res or (source == "adversary" and adv is None):
+            if source not in res or (source == "adversary" and not has_adv):
                 continue
             for i, alpha in enumerate(res["alphas"]):
                 if alpha == 0 or (source == "adversary" and alpha not in adv_alphas):
                     continue
-                episodes = args.episodes or res[source]["episodes"]
-                dist = Disturbance(source, alpha, adv, np.random.default_rng(args.seed))
-                c = mujoco_c_episodes(pro, dist, episodes, model="robel")
-                rows.append({"run": res["run"], "source": source, "alpha": alpha, "episodes_robel": episodes,
-                             "episodes_mjx": res[source]["episodes"], "robel": c["success_once"],
-                             "mjx": res[source]["success_once"][i]})
-                print(json.dumps(rows[-1]), flush=True)
+                row = {"run": res["run"], "source": source, "alpha": alpha,
+                       "episodes_robel": args.episodes or res[source]["episodes"],
+                       "episodes_mjx": res[source]["episodes"], "mjx": res[source]["success_once"][i]}
+                cells.append((row, pro_path, adv_path if has_adv else None, args.seed))
+    rows = []
+    if args.jobs > 1:
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
+            for row in pool.imap(run_cell, cells):
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+    else:
+        for cell in cells:
+            rows.append(run_cell(cell))
+            print(json.dumps(rows[-1]), flush=True)
     gaps = [abs(r["robel"] - r["mjx"]) for r in rows]
     out = {"table": args.table, "cells": rows, "mean_abs_diff": float(100 * np.mean(gaps)) if gaps else None}
     with open(args.out, "w") as f:

@@ -9,6 +9,7 @@
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh warp    # raw env throughput of both tasks, MJX's Warp backend next to JAX's
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh warptrain # a few training chunks of both tasks under both backends
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh rollout # raw env steps/s and the training rollout's, both tasks, 1k-32k envs
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh sacgap  # the SAC population's Table I (100 episodes, MJX) and ROBEL's side
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh updates # SAC updates and brax: scan unroll 1 and 4, CUDA graphs
 # Environment: ALGOS (default "adv-sac sac"), TRAIN_LIMIT seconds per run (default 140), EVAL=0 skips evaluation,
 # SEEDS (default 3), PICK_ITERATIONS (default: the preset's).
@@ -107,7 +108,15 @@ if [ "$1" = perf ]; then
   timeout 230 python3 benchmarks/population_scaling.py --preset gpu --iterations 4 --alphas 0.2,0.4,0.6,0.8 --seeds 2 \
     --out "$OUT/population.json" 2>&1 | log perf
 fi
-if [ "$1" = contacts ]; then  # raw D'Claw env steps/s: the 12-pair model (a HEAD tree in .prev) against the new pairs
+if [ "$1" = sacgap ]; then  # POP: the populations' exports; the SAC protagonists against Adv-SAC seed 0's adversary
+  P=${POP:-results/dclaw_pop_contacts_h200/pop}
+  ADV=$P/pop-adv-sac/members/a0.6-s0/policy_adversary.npz
+  timeout 260 python3 evaluate.py $P/pop-sac --adversary-from $ADV --episodes 100 --alphas 0,0.05,0.5,0.8,1.0 \
+    --out "$OUT/table1_pop_sac_gpu.json" 2>&1 | log sacgap
+  timeout ${ROBEL_LIMIT:-300} python3 benchmarks/robel_table.py "$OUT/table1_pop_sac_gpu.json" --runs $P --adversary $ADV \
+    --jobs ${JOBS:-12} --out "$OUT/robel_vs_mjx_sac_gpu.json" 2>&1 | log sacgap &
+fi
+if [ "$1" = contacts ] || [ "${2:-}" = contacts ]; then  # raw D'Claw env steps/s: the 12-pair model (a HEAD tree in .prev) against the new pairs
   for b in ${BATCHES:-8192 1024 32768}; do
     (cd .prev && timeout 120 python3 benchmarks/env_throughput.py --profiles fast --batch-sizes $b --steps 10 \
       --out "$OUT/contacts_old_$b.json") 2>&1 | log contacts
@@ -115,3 +124,4 @@ if [ "$1" = contacts ]; then  # raw D'Claw env steps/s: the 12-pair model (a HEA
       --max-seconds 20 --out "$OUT/contacts_new_$b.json" 2>&1 | log contacts
   done
 fi
+wait

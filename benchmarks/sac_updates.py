@@ -59,7 +59,9 @@ import numpy as np
 import optax
 
 sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
-from advjax.sac import SACConfig, Transition, make_sac  # noqa: E402
+from advjax.config import SACConfig
+from advjax.sac import make_sac  # noqa: E402
+from advjax.types import Transition
 
 OBS_SIZE, ACTION_SIZE, HIDDEN, LR, GAMMA = 21, 9, (256, 256), 3e-4, 0.99
 
@@ -95,7 +97,7 @@ VARIANTS = (*ADVJAX_VARIANTS, "brax")
 
 def advjax_variant(batch: int, **overrides):
     """advjax's update at this batch size; `overrides` are SACConfig fields (e.g. layer_norm, fused_update)."""
-    cfg = SACConfig(hidden=HIDDEN, critic_hidden=HIDDEN, actor_lr=LR, critic_lr=LR, alpha_lr=LR, gamma=GAMMA,
+    cfg = SACConfig(hidden=HIDDEN, critic_hidden=HIDDEN, actor_lr=LR, critic_lr=LR, temperature_lr=LR, gamma=GAMMA,
                     batch_size=batch, **overrides)
     sac = make_sac(OBS_SIZE, ACTION_SIZE, cfg)
 
@@ -121,8 +123,8 @@ class BraxLearner(NamedTuple):
     q_params: Any
     q_opt_state: Any
     target_q_params: Any
-    log_alpha: jax.Array
-    alpha_opt_state: Any
+    log_temperature: jax.Array
+    temperature_opt_state: Any
     normalizer_params: Any
 
 
@@ -137,10 +139,10 @@ def brax_variant(batch: int, pmap_axis_name: str | None):
     # normalize_observations=False in brax's trainer: the preprocessor ignores the normaliser state.
     nets = sac_networks.make_sac_networks(OBS_SIZE, ACTION_SIZE, preprocess_observations_fn=lambda x, y: x,
                                           hidden_layer_sizes=HIDDEN)
-    alpha_loss, critic_loss, actor_loss = sac_losses.make_losses(nets, reward_scaling=1.0, discounting=GAMMA,
+    temperature_loss, critic_loss, actor_loss = sac_losses.make_losses(nets, reward_scaling=1.0, discounting=GAMMA,
                                                                  action_size=ACTION_SIZE)
-    alpha_opt, policy_opt, q_opt = optax.adam(3e-4), optax.adam(LR), optax.adam(LR)  # brax: alpha lr fixed 3e-4
-    alpha_update = gradients.gradient_update_fn(alpha_loss, alpha_opt, pmap_axis_name=pmap_axis_name)
+    temperature_opt, policy_opt, q_opt = optax.adam(3e-4), optax.adam(LR), optax.adam(LR)  # brax: alpha lr fixed 3e-4
+    alpha_update = gradients.gradient_update_fn(temperature_loss, temperature_opt, pmap_axis_name=pmap_axis_name)
     critic_update = gradients.gradient_update_fn(critic_loss, q_opt, pmap_axis_name=pmap_axis_name)
     actor_update = gradients.gradient_update_fn(actor_loss, policy_opt, pmap_axis_name=pmap_axis_name)
 
@@ -148,12 +150,12 @@ def brax_variant(batch: int, pmap_axis_name: str | None):
         k_policy, k_q = jax.random.split(key)
         policy_params = nets.policy_network.init(k_policy)
         q_params = nets.q_network.init(k_q)
-        log_alpha = jnp.asarray(0.0, jnp.float32)
+        log_temperature = jnp.asarray(0.0, jnp.float32)
         return BraxLearner(
             policy_params=policy_params, policy_opt_state=policy_opt.init(policy_params),
             q_params=q_params, q_opt_state=q_opt.init(q_params),
-            target_q_params=jax.tree.map(jnp.copy, q_params), log_alpha=log_alpha,
-            alpha_opt_state=alpha_opt.init(log_alpha),
+            target_q_params=jax.tree.map(jnp.copy, q_params), log_temperature=log_temperature,
+            temperature_opt_state=temperature_opt.init(log_temperature),
             normalizer_params=running_statistics.init_state(specs.Array((OBS_SIZE,), jnp.dtype("float32"))),
         )
 
@@ -171,9 +173,9 @@ def brax_variant(batch: int, pmap_axis_name: str | None):
         k_alpha, k_critic, k_actor = jax.random.split(k_step, 3)
         # The order and arguments of brax's sgd_step: alpha first; the critic uses the old alpha; the actor
         # uses the old alpha and the critic parameters from before this step's critic update.
-        _, log_alpha, alpha_opt_state = alpha_update(
-            s.log_alpha, s.policy_params, s.normalizer_params, t, k_alpha, optimizer_state=s.alpha_opt_state)
-        alpha = jnp.exp(s.log_alpha)
+        _, log_temperature, temperature_opt_state = alpha_update(
+            s.log_temperature, s.policy_params, s.normalizer_params, t, k_alpha, optimizer_state=s.temperature_opt_state)
+        alpha = jnp.exp(s.log_temperature)
         c_loss, q_params, q_opt_state = critic_update(
             s.q_params, s.policy_params, s.normalizer_params, s.target_q_params, alpha, t, k_critic,
             optimizer_state=s.q_opt_state)
@@ -181,8 +183,8 @@ def brax_variant(batch: int, pmap_axis_name: str | None):
             s.policy_params, s.normalizer_params, s.q_params, alpha, t, k_actor,
             optimizer_state=s.policy_opt_state)
         target = jax.tree.map(lambda x, y: x * (1 - tau) + y * tau, s.target_q_params, q_params)
-        new = BraxLearner(policy_params, policy_opt_state, q_params, q_opt_state, target, log_alpha,
-                          alpha_opt_state, s.normalizer_params)
+        new = BraxLearner(policy_params, policy_opt_state, q_params, q_opt_state, target, log_temperature,
+                          temperature_opt_state, s.normalizer_params)
         return new, c_loss
 
     return init, one_update

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import contextlib as _contextlib
+import dataclasses as _dataclasses
 import io as _io
 
 # mujoco.mjx prints "Failed to import warp" on import when its optional Warp backend is not installed; the JAX
@@ -43,4 +44,17 @@ def make(name: str, **overrides):
     return env_cls(config_cls(**overrides))
 
 
-__all__ = ["make", "task_names", "State", "PhysicsProfile"]
+def has_physics(name: str) -> bool:
+    """Whether task `name` is simulated by MuJoCo and so has physics profiles (PointReach is pure JAX)."""
+    if name not in task_names():
+        raise ValueError(f"unknown task {name!r}; available tasks: {', '.join(task_names())}")
+    return "physics" in {f.name for f in _dataclasses.fields(_TASKS[name][1])}
+
+
+def make_run_env(name: str, physics: str, **overrides):
+    """The env of a run's config: `make(name, physics=physics, ...)`, the profile left out for a task without
+    physics profiles."""
+    return make(name, **({"physics": physics} if has_physics(name) else {}), **overrides)
+
+
+__all__ = ["make", "make_run_env", "has_physics", "task_names", "State", "PhysicsProfile"]

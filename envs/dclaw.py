@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import os
 
@@ -22,7 +23,7 @@ from flax import struct
 from mujoco import mjx
 
 from envs.core import (PhysicsProfile, State, load_task_model, physics_step, reset_state, resolve_profile,
-                       template_data, validate_task_config, wrap_angle)
+                       template_data, validate_task_config)
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "dclaw_turn.xml")
 
@@ -100,6 +101,16 @@ def plastic_pairs(mj_model: mujoco.MjModel) -> np.ndarray:
     plastic = lambda g: mj_model.geom(g).name.endswith(PLASTIC_PARTS)  # noqa: E731
     return np.array([i for i in range(mj_model.npair)
                      if plastic(mj_model.pair_geom1[i]) and plastic(mj_model.pair_geom2[i])], np.int32)
+
+
+@functools.cache
+def joint_ranges() -> tuple[np.ndarray, np.ndarray]:
+    """The MJCF's ranges of CLAW_JOINTS (low [9], high [9]), read-only: the safety counters' bounds, as the env
+    reads them from its model, for the task logic on the host (plain MuJoCo, the deploy loop)."""
+    m = mujoco.MjModel.from_xml_path(XML_PATH)
+    r = np.array([m.jnt_range[m.joint(n).id] for n in CLAW_JOINTS])
+    r.setflags(write=False)
+    return r[:, 0], r[:, 1]
 
 
 def wrapped_target(target_angle: float) -> float:

@@ -327,6 +327,15 @@ class DoubleArmPick:
         """-1 where the block is farther than `distance_threshold` from the goal, else 0; batched, pure."""
         return compute_reward(achieved_goal, desired_goal, self.config.distance_threshold)
 
+    def split_goal(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(observation without the goal, goal) of an agent's input [..., size] (either robot's: the goal is
+        its last `goal_size` floats); `join_goal` is the inverse."""
+        return obs[..., : obs.shape[-1] - self.goal_size], obs[..., obs.shape[-1] - self.goal_size :]
+
+    def join_goal(self, obs: jax.Array, goal: jax.Array) -> jax.Array:
+        """An agent's input from its goal-free observation and a (possibly relabelled) goal."""
+        return jnp.concatenate([obs, goal], axis=-1)
+
     def adversary_obs(self, state: State) -> jax.Array:
         """The adversary's 36-float observation of `state` (its own gripper first, the protagonist's as other)."""
         return self._agent_obs(state.data.qpos, state.data.qvel, state.desired_goal, 1, jnp)

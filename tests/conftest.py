@@ -1,4 +1,10 @@
-"""Shared fixtures. Compiling MJX on CPU dominates test time, so compiled functions are module-scoped."""
+"""Test settings shared by every file: JAX on CPU, and JAX's persistent compilation cache when
+JAX_COMPILATION_CACHE_DIR is set. There are no shared fixtures: each file compiles what it needs once, in
+module-scoped fixtures, since compiling MJX on CPU dominates test time.
+
+Tests marked `slow` (pyproject.toml registers the marker) compile MJX for D'Claw or DoubleArmPick, learn, or
+run a long CLI job: `python -m pytest` runs everything, `python -m pytest -m "not slow"` the quick tier.
+"""
 
 import os
 

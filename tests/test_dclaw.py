@@ -33,6 +33,7 @@ def fast():
     return Compiled("fast")
 
 
+@pytest.mark.slow
 def test_reset_observation_matches_spec(faithful):
     expected = np.array([0, -1.0472, 1.0472] * 3 + [1, 0] + [0] * 9 + [3.1416])
     np.testing.assert_allclose(np.asarray(faithful.state0.obs), expected, atol=1e-4)
@@ -40,6 +41,7 @@ def test_reset_observation_matches_spec(faithful):
     assert faithful.env.action_size == 9 and faithful.env.episode_length == 40
 
 
+@pytest.mark.slow
 def test_first_zero_action_step_gives_spec_reward_terms(faithful):
     s = faithful.step(faithful.state0, jnp.zeros(9))
     m = {k: float(v) for k, v in s.metrics.items()}
@@ -73,6 +75,7 @@ def _contact_actions():
 
 
 @pytest.mark.parametrize("physics", ["fast", "faithful"])
+@pytest.mark.slow
 def test_mjx_matches_mujoco_c(physics, fast, faithful):
     c = {"fast": fast, "faithful": faithful}[physics]
     actions = _contact_actions()
@@ -108,6 +111,7 @@ def test_action_mapping_bounds_the_step():
     np.testing.assert_allclose(np.asarray(action_to_ctrl(jnp.asarray(q), jnp.asarray(a))), ctrl, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_commanded_joint_moves_toward_target_within_bound(fast):
     action = HOLD.copy()
     action[0] = 1.0  # FF top joint to +0.48 rad
@@ -128,6 +132,7 @@ def _with_valve(c, angle):
     return s.replace(data=s.data.replace(qpos=s.data.qpos.at[c.env.valve_qpos].set(angle)))
 
 
+@pytest.mark.slow
 def test_reward_terms_respond_to_valve_angle(fast):
     at_target = fast.step(_with_valve(fast, math.pi), jnp.asarray(HOLD, jnp.float32))
     m = {k: float(v) for k, v in at_target.metrics.items()}
@@ -144,6 +149,7 @@ def test_reward_terms_respond_to_valve_angle(fast):
     assert float(at_target.metrics["pose_diff_cost"]) > -0.1
 
 
+@pytest.mark.slow
 def test_truncates_at_40_without_terminating(fast):
     s = fast.state0
     for t in range(40):
@@ -152,6 +158,7 @@ def test_truncates_at_40_without_terminating(fast):
     assert bool(s.truncated) and not bool(s.terminated) and int(s.step_count) == 40
 
 
+@pytest.mark.slow
 def test_batched_step_equals_single_steps_and_params_do_not_recompile(fast):
     env = fast.env
     traces = []
@@ -179,6 +186,7 @@ def test_batched_step_equals_single_steps_and_params_do_not_recompile(fast):
     np.testing.assert_allclose(np.asarray(out2.obs[1]), np.asarray(out.obs[1]), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_params_reach_the_model(fast):
     env = fast.env
     p = env.default_params().replace(valve_damping=jnp.float32(0.01), friction=jnp.float32(0.5))
@@ -219,6 +227,7 @@ def test_bad_names_fail_with_one_line_errors():
         envs.make("DClawTurnFixed", warp_naconmax=0)
 
 
+@pytest.mark.slow
 def test_fast_profile_stays_close_to_faithful(fast, faithful):
     """Same random actions in both profiles: the valve's final angle and the return barely differ."""
     rng = np.random.default_rng(3)
@@ -239,6 +248,7 @@ def test_fast_profile_stays_close_to_faithful(fast, faithful):
     assert rel < 0.05
 
 
+@pytest.mark.slow
 def test_brax_adapter_runs_under_brax_training_wrappers(fast):
     from brax.envs import training as brax_training
 
@@ -273,3 +283,29 @@ def test_importing_the_packages_prints_nothing():
     done = subprocess.run([sys.executable, "-c", "import envs, advjax.training"], capture_output=True, text=True,
                           cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert done.returncode == 0 and done.stdout == ""
+
+
+def test_brax_adapter_steps_point_reach_under_brax_training_wrappers():
+    """BraxAdapter on PointReach (no MJX compile): brax's wrappers step it as the env steps itself, end the
+    episode at their limit as a truncation and auto-reset to the first observation."""
+    from brax.envs import training as brax_training
+
+    from envs.brax_env import BraxAdapter
+
+    base = envs.make("PointReach")
+    adapter = BraxAdapter(base)
+    assert (adapter.observation_size, adapter.action_size) == (base.observation_size, base.action_size)
+    env = brax_training.wrap(adapter, episode_length=2, action_repeat=1)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)  # brax uses raw uint32 keys
+    state = env.reset(keys)
+    direct = jax.vmap(base.reset)(keys)
+    np.testing.assert_allclose(np.asarray(state.obs), np.asarray(direct.obs), atol=1e-6)
+    actions = jnp.array([[1.0, 0.0], [0.0, -1.0]])
+    state = env.step(state, actions)
+    direct = jax.vmap(base.step)(direct, actions)
+    np.testing.assert_allclose(np.asarray(state.obs), np.asarray(direct.obs), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(state.reward), np.asarray(direct.reward), atol=1e-6)
+    assert not np.any(np.asarray(state.done))
+    state = env.step(state, actions)
+    assert np.all(np.asarray(state.done) == 1) and np.all(np.asarray(state.info["truncation"]) == 1)
+    np.testing.assert_allclose(np.asarray(state.obs), np.asarray(jax.vmap(base.reset)(keys).obs), atol=1e-6)

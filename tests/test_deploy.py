@@ -258,7 +258,7 @@ def test_disturbance_is_injected_as_in_training(exports):
     adv = load_policy(exports["adv"])
     obs = np.random.default_rng(5).normal(size=(4, 21)).astype(np.float32)
     a_pro = np.random.default_rng(6).uniform(-1, 1, (4, 9))
-    for source in ("none", "random", "adversary"):  # alpha 0: executed == protagonist's (clipped) action
+    for source in ("zero", "random", "adversary"):  # alpha 0: executed == protagonist's (clipped) action
         d = task.Disturbance(source, 0.0, adv, np.random.default_rng(0))
         np.testing.assert_allclose(d.executed(a_pro, obs)[1], a_pro)
     d = task.Disturbance("random", 0.7, rng=np.random.default_rng(3))
@@ -281,7 +281,7 @@ def test_disturbance_is_injected_as_in_training(exports):
         task.Disturbance("adversary", 0.5)
     with pytest.raises(ValueError):
         task.Disturbance("random", -0.1)
-    assert DISTURBANCES == task.DISTURBANCES
+    assert sorted(DISTURBANCES) == sorted(jax_disturbance.SOURCES)  # the CLI spells the sources as the library
 
 
 # ---- the loop ---------------------------------------------------------------------------------------------
@@ -325,7 +325,7 @@ def test_bus_loop_reproduces_mujoco_rollout():
     d.qpos[:], d.qvel[:], d.ctrl[:] = sim.data.qpos, sim.data.qvel, sim.data.ctrl
     mujoco.mj_forward(m, d)
     actions = open_loop_actions(20)
-    dep = Deployment(bus, clock, Scripted(actions), task.Disturbance("none", 0.0), episode_length=20)
+    dep = Deployment(bus, clock, Scripted(actions), task.Disturbance("zero", 0.0), episode_length=20)
     result = dep.run_episode()
     ref = [d.qpos[9]]
     for a in actions:
@@ -341,7 +341,7 @@ def test_safety_stop_on_joint_limit_speed_and_current():
     slam = Scripted(np.ones((40, 9)))  # every joint to the top of its range
     clock, sim, port, bus = make_robot()
     tight = SafetyLimits(joint_low=-HALF_RANGE - 0.2, joint_high=HALF_RANGE - 0.1)
-    dep = Deployment(bus, clock, slam, task.Disturbance("none", 0.0), safety=tight)
+    dep = Deployment(bus, clock, slam, task.Disturbance("zero", 0.0), safety=tight)
     results = dep.run(3)
     assert len(results) == 1 and results[0].stopped and "goal" in results[0].stopped
     assert 0 < results[0].steps < 40 and all_torque_off(sim)
@@ -349,7 +349,7 @@ def test_safety_stop_on_joint_limit_speed_and_current():
     assert np.all(sim.claw_angles < tight.joint_high)
     for limits, word in ((SafetyLimits(max_speed=0.3), "speed"), (SafetyLimits(max_current=0.01), "current")):
         clock, sim, port, bus = make_robot()
-        (r,) = Deployment(bus, clock, Scripted(open_loop_actions()), task.Disturbance("none", 0.0),
+        (r,) = Deployment(bus, clock, Scripted(open_loop_actions()), task.Disturbance("zero", 0.0),
                           safety=limits).run(1)
         assert r.stopped and word in r.stopped and r.steps < 40 and all_torque_off(sim)
     clock, sim, port, bus = make_robot()  # a measured angle outside the limits (a pushed joint)
@@ -362,7 +362,7 @@ def test_safety_stop_on_joint_limit_speed_and_current():
 def test_exception_in_loop_disables_torque(tmp_path):
     clock, sim, port, bus = make_robot()
     log = JsonlLog(str(tmp_path))
-    dep = Deployment(bus, clock, Scripted(open_loop_actions(), raise_at=5), task.Disturbance("none", 0.0), log=log)
+    dep = Deployment(bus, clock, Scripted(open_loop_actions(), raise_at=5), task.Disturbance("zero", 0.0), log=log)
     with pytest.raises(RuntimeError, match="policy failure"):
         dep.run(2)
     log.close()
@@ -372,14 +372,14 @@ def test_exception_in_loop_disables_torque(tmp_path):
     # a servo dropping off the bus mid-episode: BusError, torque off on every servo that still answers
     clock, sim, port, bus = make_robot()
     drop = Scripted(open_loop_actions(), on_call=lambda k: sim.silent_ids.add(31) if k == 3 else None)
-    dep = Deployment(bus, clock, drop, task.Disturbance("none", 0.0))
+    dep = Deployment(bus, clock, drop, task.Disturbance("zero", 0.0))
     with pytest.raises(BusError, match="31"):
         dep.run(1)
     assert dep.torque_off_failed == [31]
     assert not any(sim.torque_on(i) for i in cal.ALL_IDS if i != 31)
     clock, sim, port, bus = make_robot()  # Ctrl-C
     dep = Deployment(bus, clock, Scripted(open_loop_actions(), on_call=lambda k: (_ for _ in ()).throw(
-        KeyboardInterrupt) if k == 2 else None), task.Disturbance("none", 0.0))
+        KeyboardInterrupt) if k == 2 else None), task.Disturbance("zero", 0.0))
     with pytest.raises(KeyboardInterrupt):
         dep.run(1)
     assert all_torque_off(sim)
@@ -423,7 +423,7 @@ def test_reset_retries_then_asks_operator():
 def _trajectory(**options):
     clock, sim, port, bus = make_robot(**options)
     bus.set_torque(bus.claw_ids, True)
-    dep = Deployment(bus, clock, Scripted(open_loop_actions()), task.Disturbance("none", 0.0))
+    dep = Deployment(bus, clock, Scripted(open_loop_actions()), task.Disturbance("zero", 0.0))
     result = dep.run_episode()
     return np.array(result.valve), sim.claw_angles
 
@@ -464,6 +464,7 @@ def test_latency_stale_reads_and_noise_change_the_trajectory():
 def test_cli_rejects_bad_input_with_one_line(exports, capsys, tmp_path):
     cases = [
         (["--disturb", "storm"], "unknown --disturb"),
+        (["--disturb", "none"], "unknown --disturb"),  # no disturbance is spelled "zero"
         (["--disturb", "random", "--alpha", "-0.5"], "--alpha"),
         (["--disturb", "adversary"], "--adversary"),
         (["--sim-latency", "0.1"], "need --sim"),
@@ -525,6 +526,7 @@ def test_plot_is_optional(tmp_path, monkeypatch):
     assert (tmp_path / "v.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_cli_sim_run_reports_bus_and_mjx_success(exports, tmp_path, capsys):
     """The one MJX compile of this file: the CLI on the simulated bus with latency, noise and an adversary."""
     log_dir = tmp_path / "logs"
@@ -541,3 +543,45 @@ def test_cli_sim_run_reports_bus_and_mjx_success(exports, tmp_path, capsys):
     assert len(open(log_dir / "steps.jsonl").read().splitlines()) == 40
     header = open(log_dir / "valve_angle.csv").readline().strip()
     assert header == "step,bus 0,mjx 0"
+
+
+def test_library_does_not_import_the_deploy_application():
+    """advjax.deploy sits on top of the library: no module of advjax/ outside it (nor of envs/) imports it."""
+    import ast
+    import pathlib
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    deploy = root / "advjax" / "deploy"
+    checked = 0
+    for path in sorted([*(root / "advjax").rglob("*.py"), *(root / "envs").rglob("*.py")]):
+        if deploy in path.parents:
+            continue
+        checked += 1
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                continue
+            assert not any(n == "advjax.deploy" or n.startswith("advjax.deploy.") for n in names), (path, names)
+    assert checked > 10
+
+
+def test_cli_sim_run_without_mjx_defaults_to_zero_disturbance_and_the_policys_alpha(exports, tmp_path, capsys):
+    """The CLI on the simulated bus without the MJX comparison: no disturbance is "zero" (alpha 0, a_adv all
+    zeros), and a disturbance without --alpha takes the policy's training alpha."""
+    for disturb, want_alpha in ((None, 0.0), ("random", 0.6)):
+        log_dir = tmp_path / f"logs-{disturb}"
+        argv = ["--policy", exports["pro"], "--sim", "--episodes", "1", "--log-dir", str(log_dir), "--mjx", "off"]
+        code = main(argv + (["--disturb", disturb] if disturb else []))
+        out = capsys.readouterr().out
+        assert code == 0, out
+        summary = json.load(open(log_dir / "summary.json"))
+        assert summary["disturb"] == (disturb or "zero") and summary["alpha"] == want_alpha
+        assert "mjx" not in summary and summary["bus"]["episodes"] == 1 and "MJX" not in out
+        rows = [json.loads(line) for line in open(log_dir / "steps.jsonl")]
+        assert len(rows) == 40
+        adv = np.array([r["a_adv"] for r in rows])
+        assert (not adv.any()) if disturb is None else (np.abs(adv).max() > 0.5)
+        assert open(log_dir / "valve_angle.csv").readline().strip() == "step,bus 0"

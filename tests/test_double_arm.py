@@ -64,6 +64,7 @@ def unbatch(states, i):
 
 
 # ---- sizes, reset -------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_sizes_and_start_observation(fast):
     env, s = fast.env, fast.states0
     assert env.observation_size == 36 and s.obs.shape == (B, 36)
@@ -86,6 +87,7 @@ def test_sizes_and_start_observation(fast):
     assert np.all(np.asarray(s.reward) == 0) and not np.any(np.asarray(s.truncated))
 
 
+@pytest.mark.slow
 def test_resets_differ_across_keys_and_follow_fetch_sampling(fast):
     env = fast.env
     s = fast.states0
@@ -125,6 +127,7 @@ def test_compute_reward_is_vectorised_and_fetch_sparse():
     assert float(env.compute_reward(jnp.asarray(goal + 0.05), jnp.asarray(goal))) == 0
 
 
+@pytest.mark.slow
 def test_env_reward_equals_compute_reward_on_random_rollouts(fast):
     s = fast.states0
     # Half of the envs get their goal at the block, so both reward values occur.
@@ -150,6 +153,7 @@ def test_env_reward_equals_compute_reward_on_random_rollouts(fast):
 
 
 # ---- scripted episodes --------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_scripted_protagonist_solves_the_task_against_a_locked_adversary(locked_run):
     states, _ = locked_run
     final = states[-1]
@@ -164,6 +168,7 @@ def test_scripted_protagonist_solves_the_task_against_a_locked_adversary(locked_
     np.testing.assert_allclose(adv_grip, np.tile([1.45, 0.75, 0.6], (B, 1)), atol=2e-3)
 
 
+@pytest.mark.slow
 def test_pushing_adversary_makes_the_scripted_protagonist_fail(locked_run, pusher_run):
     locked = np.asarray(locked_run[0][-1].metrics["success"]).sum()
     states, _ = pusher_run
@@ -196,6 +201,7 @@ def c_replay(env, state, actions, n_substeps=None):
     return np.array(out)
 
 
+@pytest.mark.slow
 def test_mjx_matches_mujoco_c(fast, locked_run):
     env = fast.env
     states, actions = locked_run
@@ -219,6 +225,7 @@ def test_mjx_matches_mujoco_c(fast, locked_run):
     assert np.abs(wrong - mjx_qpos[:free, i]).max() > 5 * tol
 
 
+@pytest.mark.slow
 def test_pushing_outcomes_agree_with_mujoco_c(fast, pusher_run):
     env = fast.env
     states, actions = pusher_run
@@ -247,6 +254,7 @@ def test_action_mapping_is_fetchs():
     np.testing.assert_allclose(np.asarray(j_ctrl), ctrl, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_grippers_follow_at_fetchs_speed_and_stay_in_the_workspace(fast):
     env = fast.env
     low, high = np.asarray(env.config.workspace_low), np.asarray(env.config.workspace_high)
@@ -273,6 +281,7 @@ def test_grippers_follow_at_fetchs_speed_and_stay_in_the_workspace(fast):
 
 
 # ---- parameters ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_params_are_traced_and_reach_the_physics(fast):
     env = fast.env
     p = env.default_params().replace(block_mass_scale=jnp.float32(3.0), friction=jnp.float32(0.4))
@@ -303,6 +312,7 @@ def test_params_are_traced_and_reach_the_physics(fast):
 
 
 # ---- observations -------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_observation_velocities_match_mujoco(fast, pusher_run):
     env = fast.env
     states, _ = pusher_run
@@ -341,6 +351,7 @@ def test_block_euler_angles_follow_fetchs_convention():
 
 
 # ---- physics profiles ---------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_fast_profile_stays_close_to_faithful(fast):
     """Scripted pick episodes in MuJoCo C: same outcomes, block trajectories within millimetres."""
     faithful = envs.make("DoubleArmPick", physics="faithful")

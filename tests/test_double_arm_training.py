@@ -12,8 +12,8 @@ import pytest
 
 import train as train_cli
 from advjax import her
-from advjax.sac import SACConfig
-from advjax.training import TrainConfig
+from advjax.config import SACConfig
+from advjax.config import TrainConfig
 
 TINY_SAC = SACConfig(hidden=(32, 32), critic_hidden=(32, 32), batch_size=64, gamma=0.98)
 
@@ -43,6 +43,7 @@ def runs(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_adv_sac_run_stores_episodes_of_the_real_block_and_updates_both_agents(runs):
     cfg, ts, hist, env, init = runs["adv-sac"]
     assert len(hist) == cfg.iterations
@@ -69,6 +70,7 @@ def test_adv_sac_run_stores_episodes_of_the_real_block_and_updates_both_agents(r
     assert int(ts.pro_env_steps) == int(ts.adv_env_steps) == cfg.iterations * cfg.num_envs * env.episode_length
 
 
+@pytest.mark.slow
 def test_sac_run_locks_the_second_robot(runs):
     cfg, ts, hist, env, init = runs["sac"]
     assert all(np.isfinite(v) for row in hist for v in row.values())
@@ -83,6 +85,7 @@ def test_sac_run_locks_the_second_robot(runs):
                                atol=5e-3)
 
 
+@pytest.mark.slow
 def test_external_actions_move_the_adversary_gripper(runs):
     _, ts, _, env, _ = runs["adv-sac"]
     n = int(ts.buffer.size)
@@ -97,6 +100,7 @@ def test_external_actions_move_the_adversary_gripper(runs):
     assert corr > 0.5, corr
 
 
+@pytest.mark.slow
 def test_her_batches_from_the_trained_buffer_recompute_rewards(runs):
     cfg, ts, _, env, _ = runs["adv-sac"]
     buf, key, batch = ts.buffer, jax.random.key(7), 4096
@@ -119,6 +123,7 @@ def test_her_batches_from_the_trained_buffer_recompute_rewards(runs):
     np.testing.assert_allclose(np.asarray(a.obs[:, 0:3]), np.asarray(b.obs[:, 25:28]), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_each_agent_normalises_with_statistics_of_its_own_view(runs):
     cfg, ts, _, env, init = runs["adv-sac"]
     assert cfg.normalize_obs
@@ -141,7 +146,7 @@ def test_each_agent_normalises_with_statistics_of_its_own_view(runs):
 def test_normaliser_floors_std_and_clips():
     from brax.training.acme.running_statistics import NestedMeanStd
 
-    from advjax.training import normalize_obs
+    from advjax.acting import normalize_obs
 
     stats = NestedMeanStd(mean=np.array([1.0, 0.0, 0.0], np.float32), std=np.array([0.5, 1e-6, 2.0], np.float32))
     x = np.array([[2.0, 0.001, 100.0], [0.0, -1.0, -4.0]], np.float32)
@@ -149,10 +154,11 @@ def test_normaliser_floors_std_and_clips():
                                rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_exports_carry_each_agents_normaliser_and_match_jax(runs, tmp_path):
     from advjax import checkpoint
     from advjax.policy import load_policy
-    from advjax.training import normalize_obs
+    from advjax.acting import normalize_obs
 
     cfg, ts, _, env, _ = runs["adv-sac"]
     tr, _ = runs["adv-sac/trainer"]
@@ -171,18 +177,19 @@ def test_exports_carry_each_agents_normaliser_and_match_jax(runs, tmp_path):
         assert not np.allclose(pol(obs + rng.normal(0, 0.05, obs.shape).astype(np.float32)), pol(obs))
 
 
+@pytest.mark.slow
 def test_evaluation_refuses_to_pair_normalised_and_raw_policies(runs, tmp_path):
-    import evaluate
+    from advjax.runs import UsageError, load, pair_stats
 
-    pro = evaluate.load(str(runs["adv-sac/trainer"][1]))
-    sac = evaluate.load(str(runs["sac/trainer"][1]))
+    pro = load(str(runs["adv-sac/trainer"][1]))
+    sac = load(str(runs["sac/trainer"][1]))
     assert pro.obs_mean_std is not None and pro.adversary.obs_mean_std is not None and sac.obs_mean_std is None
     np.testing.assert_allclose(np.asarray(pro.adversary.obs_mean_std.mean), np.asarray(runs["adv-sac"][1].obs_stats.adv.mean))
-    stats = evaluate.pair_stats(pro, pro.adversary)
+    stats = pair_stats(pro, pro.adversary)
     assert stats.pro is pro.obs_mean_std and stats.adv is pro.adversary.obs_mean_std
-    assert evaluate.pair_stats(sac, None) is None
-    with pytest.raises(evaluate.UsageError, match="normalisation"):
-        evaluate.pair_stats(sac, pro.adversary)
+    assert pair_stats(sac, None) is None
+    with pytest.raises(UsageError, match="normalisation"):
+        pair_stats(sac, pro.adversary)
 
 
 def test_config_errors_are_one_line():
@@ -222,3 +229,17 @@ def test_build_config_picks_external_simultaneous_for_double_arm():
     dclaw = train_cli.build_config(train_cli.parse_args(["--preset", "gpu"]))
     assert dclaw.disturbance_mode == "internal" and dclaw.schedule == "alternating" and dclaw.num_envs == 512
     assert dataclasses.asdict(dclaw)["her_k"] == 4
+
+
+def test_cli_flags_of_both_agents_and_the_adversary_over_the_pick_presets_adversary_lr():
+    build = lambda *flags: train_cli.build_config(train_cli.parse_args(  # noqa: E731
+        ["--task", "DoubleArmPick", "--preset", "gpu", *flags]))
+    preset = build()
+    assert (preset.protagonist.actor_lr, preset.adversary.actor_lr, preset.adversary.critic_lr) == (1e-3, 1e-4, 1e-4)
+    both = build("--actor-lr", "5e-4")  # a flag of both agents beats the preset's value for the adversary
+    assert (both.protagonist.actor_lr, both.adversary.actor_lr, both.adversary.critic_lr) == (5e-4, 5e-4, 1e-4)
+    own = build("--adversary-lr", "3e-4", "--adversary-critic-lr", "2e-4", "--adversary-gamma", "0.9")
+    assert (own.adversary.actor_lr, own.adversary.critic_lr, own.adversary.gamma) == (3e-4, 2e-4, 0.9)
+    assert own.protagonist == preset.protagonist
+    assert build("--target-adversary-success", "0.7").target_adversary_success == 0.7
+    assert build("--target-noise-success", "0.9").target_noise_success == 0.9  # over the task's None

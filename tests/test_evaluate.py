@@ -1,5 +1,6 @@
 """evaluate.py: Table I, the alpha sweep and the valve-angle figure from a tiny trained run; clear errors."""
 
+import dataclasses
 import json
 import os
 
@@ -8,6 +9,8 @@ import pytest
 import envs
 import evaluate
 import train as train_cli
+from advjax import report_format, reports, runs
+from advjax.exploit import ExploitBudget
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +112,8 @@ def _export(path, task, obs_size, action_size, algo, role, mode, seed):
     import numpy as np
 
     from advjax.policy import export_policy
-    from advjax.sac import SACConfig, make_sac
+    from advjax.config import SACConfig
+    from advjax.sac import make_sac
 
     params = make_sac(obs_size, action_size, SACConfig(hidden=(16, 16), critic_hidden=(16, 16))).init(
         jax.random.key(seed)).actor_params
@@ -131,6 +135,7 @@ def dclaw_eval(tmp_path_factory):
     return out, videos
 
 
+@pytest.mark.slow
 def test_video_writes_one_gif_per_condition_and_episode(dclaw_eval):
     from PIL import Image
 
@@ -145,6 +150,7 @@ def test_video_writes_one_gif_per_condition_and_episode(dclaw_eval):
             assert im.n_frames == envs.make("DClawTurnFixed").episode_length + 1 == 41
 
 
+@pytest.mark.slow
 def test_sim2sim_entry_has_both_engines_per_condition(dclaw_eval):
     out, _ = dclaw_eval
     entry = json.load(open(out))[0]["sim2sim"]
@@ -160,7 +166,7 @@ def test_sim2sim_entry_has_both_engines_per_condition(dclaw_eval):
 
 
 def _policy(source, task="DClawTurnFixed", algo="adv-sac"):
-    return evaluate.Policy(source, task, "fast", algo, 0.5, "internal", (16, 16), None, None, 0)
+    return runs.Policy(source, task, "fast", algo, 0.5, "internal", (16, 16), None, None, 0)
 
 
 def test_video_and_sim2sim_conditions_per_source(tmp_path, monkeypatch):
@@ -172,15 +178,13 @@ def test_video_and_sim2sim_conditions_per_source(tmp_path, monkeypatch):
     monkeypatch.setattr(video, "write_condition_videos",
                         lambda out, env, cfg, pro, adv, stats, conditions, **kw: calls.append((kw["label"], conditions))
                         or [])
-    args = types.SimpleNamespace(video=str(tmp_path), video_alpha=None, video_episodes=1, video_size=(64, 48),
-                                 video_format="gif", seed=0, sim2sim_physics="faithful", sim2sim_episodes=3,
-                                 deterministic_adversary=False)
     env, sources = types.SimpleNamespace(mj_model=object()), ["zero", "random", "adversary"]
     labels = set()
     for task, path in (("DClawTurnFixed", "r/a"), ("DClawTurnFixed", "r/a/policy_protagonist.npz"),
                        ("DoubleArmPick", "r/pick.npz")):
         cfg = types.SimpleNamespace(task=task, algo="adv-sac")
-        evaluate.write_videos(args, env, cfg, _policy(path, task), None, None, sources, False, labels)
+        pairing = reports.Pairing(_policy(path, task), None, cfg, env, None, False, tuple(sources))
+        reports.videos(pairing, str(tmp_path), labels, alpha=None, episodes=1, fmt="gif", size=(64, 48), seed=0)
     # zero once at alpha 0, the others at 0.8 (DClaw) or 1.0 (DoubleArmPick); the same run twice keeps both
     assert calls == [("adv-sac_a", [("zero", 0.0), ("random", 0.8), ("adversary", 0.8)]),
                      ("adv-sac_a-2", [("zero", 0.0), ("random", 0.8), ("adversary", 0.8)]),
@@ -196,20 +200,22 @@ def test_video_and_sim2sim_conditions_per_source(tmp_path, monkeypatch):
     monkeypatch.setattr(sim2sim, "compare", fake_compare)
     pro_npz = str(tmp_path / "policy_protagonist.npz")
     adv = _policy(str(tmp_path / "policy_adversary.npz"))
-    entry = evaluate.run_sim2sim(args, _policy(pro_npz), adv, sources, [0.5, 1.0])
-    assert runs == [("none", 0.0, None, "faithful", "fast"), ("random", 0.5, None, "faithful", "fast"),
+    kw = dict(episodes=3, physics="faithful", seed=0, deterministic_adversary=False)
+    entry = reports.sim2sim(_policy(pro_npz), adv, sources, [0.5, 1.0], **kw)
+    assert runs == [("zero", 0.0, None, "faithful", "fast"), ("random", 0.5, None, "faithful", "fast"),
                     ("random", 1.0, None, "faithful", "fast"), ("adversary", 0.5, adv.source, "faithful", "fast"),
                     ("adversary", 1.0, adv.source, "faithful", "fast")]
     assert entry["zero"]["success_once"] == {"mujoco_c": [0.0, 0.0], "mjx": [0.0, 0.0]}  # alpha-free, repeated
     assert entry["adversary"]["success_once"] == {"mujoco_c": [0.25, 0.5], "mjx": [0.125, 0.25]}
     assert entry["adversary_policy"] == adv.source
     # A run directory without exports: no sim-to-sim; without an adversary export: that source is skipped.
-    assert evaluate.run_sim2sim(args, _policy(str(tmp_path)), None, sources, [0.5]) is None
+    assert reports.sim2sim(_policy(str(tmp_path)), None, sources, [0.5], **kw) is None
     runs.clear()
-    assert "adversary" not in evaluate.run_sim2sim(args, _policy(pro_npz), None, sources, [0.5])
-    assert [r[0] for r in runs] == ["none", "random"]
+    assert "adversary" not in reports.sim2sim(_policy(pro_npz), None, sources, [0.5], **kw)
+    assert [r[0] for r in runs] == ["zero", "random"]
 
 
+@pytest.mark.slow
 def test_two_arm_figure_and_json_hold_the_three_conditions(tmp_path, capsys):
     pro = _export(tmp_path / "policy_protagonist.npz", "DoubleArmPick", 36, 4, "adv-sac", "protagonist",
                   "external", 5)
@@ -237,3 +243,204 @@ def test_bad_video_and_sim2sim_flags_one_line_errors(tmp_path, capsys):
     assert "unknown --video-format 'avi'" in _error(capsys, [run, "--video-format", "avi"])
     assert "not a physics profile" in _error(capsys, [run, "--sim2sim-physics", "turbo"])
     assert "--video-size" in _error(capsys, [run, "--video-size", "big"])
+
+
+# ---- the command line: options parsed once, defaults from EvalOptions ------------------------------------------
+def _options(*argv):
+    return evaluate.options(evaluate.build_parser().parse_args(["run", *argv]))
+
+
+def test_options_parse_each_text_once_and_default_to_the_dataclass():
+    assert _options() == dataclasses.replace(evaluate.EvalOptions(), runs=("run",), sim2sim_episodes=20)
+    opts = _options("--alphas", "0, 0.25,1", "--sources", "random, zero", "--video-size", "64X48",
+                    "--video-format", ".GIF", "--sim2sim", "--episodes", "7")
+    assert opts.alphas == (0.0, 0.25, 1.0) and opts.sources == ("random", "zero")
+    assert opts.video_size == (64, 48) and opts.video_format == "gif"
+    assert opts.sim2sim == "advjax" and opts.sim2sim_episodes == 20 and opts.episodes == 7
+    assert _options("--sim2sim", "robel", "--episodes", "7").sim2sim_episodes == 7  # robel: --episodes
+    assert _options("--sim2sim-episodes", "5").sim2sim_episodes == 5
+    paths = _options("--out", "none", "--adversary-from", "a/b", "--video", "v")  # paths as given
+    assert (paths.out, paths.adversary_from, paths.video) == ("none", "a/b", "v")
+    # --exploit: the fresh adversaries' amplitudes default to the non-zero --alphas; the budget from its flags
+    opts = _options("--exploit", "--alphas", "0,0.5,0.8", "--exploit-envs", "8", "--exploit-hidden", "16,16")
+    assert opts.exploit_alphas == (0.5, 0.8)
+    assert opts.exploit_budget == dataclasses.replace(ExploitBudget(), num_envs=8, hidden=(16, 16))
+    assert _options("--exploit", "--exploit-alphas", "0.3").exploit_alphas == (0.3,)
+    assert _options("--exploit-envs", "8").exploit_budget == ExploitBudget()  # without --exploit: unused
+
+
+def test_help_shows_each_default_as_written_on_the_command_line(capsys):
+    with pytest.raises(SystemExit):
+        evaluate.main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for shown in ("(default: 0,0.5,0.8,1)", "(default: zero,random,adversary)", "(default: 320x240)",
+                  "episodes per condition (default: 100)", "(fresh adversaries; default: 256,256)"):
+        assert shown in text
+
+
+def test_bad_exploit_and_sweep_flags_one_line_errors(tmp_path, capsys):
+    run = str(tmp_path)
+    assert "--exploit-seeds must be >= 1" in _error(capsys, [run, "--exploit", "--exploit-seeds", "0"])
+    assert "bad --exploit-* setting" in _error(capsys, [run, "--exploit", "--exploit-hidden", "a,b"])
+    assert "bad --exploit-* setting" in _error(capsys, [run, "--exploit", "--exploit-iterations", "0"])
+    assert "--exploit needs amplitudes" in _error(capsys, [run, "--exploit", "--alphas", "0"])
+    assert "--sweep-step must be > 0" in _error(capsys, [run, "--sweep", "--sweep-step", "0"])
+    assert "for --mismatch-source" in _error(capsys, [run, "--mismatch", "--mismatch-source", "wind"])
+    assert "--valve-alpha must be >= 0" in _error(capsys, [run, "--valve-alpha", "-1"])
+    # checked in the order of the flags' help: --alphas before --sources before --episodes
+    assert "--alphas" in _error(capsys, [run, "--episodes", "0", "--sources", "wind", "--alphas", ","])
+    assert "unknown condition 'wind'" in _error(capsys, [run, "--episodes", "0", "--sources", "wind"])
+
+
+def test_sweep_alphas_step_from_zero_to_the_max():
+    assert reports.sweep_alphas(0.4, 0.2) == [0.0, 0.2, 0.4]
+    alphas = reports.sweep_alphas(1.4, 0.1)
+    assert len(alphas) == 15 and alphas[3] == 0.3 and alphas[-1] == 1.4
+
+
+# ---- the report functions, on a stand-in evaluator -------------------------------------------------------------
+def _fake_evaluator(calls):
+    import numpy as np
+
+    def ev(pro_params, adv_params, obs_stats, alphas, key, source):
+        calls.append((source, [round(float(a), 6) for a in alphas], adv_params))
+        a = np.asarray(alphas)[:, None] * np.ones((1, 4))  # [A, episodes]: every episode's return is alpha
+        out = {"return": a, "success_once": (a < 0.6).astype(float), "success_final": (a < 0.3).astype(float)}
+        out["valve_angle"] = np.ones((len(alphas), 4, 3)) * np.arange(3)  # [A, episodes, T]
+        return out
+
+    return ev
+
+
+def _pairing(adv=None, task="PointReach", algo="adv-sac", sources=("zero", "random", "adversary")):
+    import types
+
+    from advjax.config import TrainConfig
+
+    pro = dataclasses.replace(_policy("runs/p", task, algo), actor_params="pro", env_steps=400, seed=3)
+    cfg = TrainConfig(task=task, algo=algo, alpha=0.5)
+    return reports.Pairing(pro, adv, cfg, types.SimpleNamespace(), None, False, tuple(sources))
+
+
+def test_table_sweep_and_valve_reports_evaluate_their_sources_and_amplitudes():
+    calls = []
+    adv = dataclasses.replace(_policy("runs/a"), actor_params="adv")
+    p = _pairing(adv)
+    res = reports.table(_fake_evaluator(calls), p, [0.0, 0.5], seed=1)
+    assert [c[0] for c in calls] == ["zero", "random", "adversary"] and {c[2] for c in calls} == {"adv"}
+    assert res["alphas"] == [0.0, 0.5] and res["random"]["return"] == [0.0, 0.5]
+    assert res["random"]["success_once"] == [1.0, 1.0] and res["random"]["episodes"] == 4
+    assert {k: res[k] for k in ("run", "task", "algo", "train_alpha", "adversary_from", "env_steps", "seed")} == dict(
+        run="runs/p", task="PointReach", algo="adv-sac", train_alpha=0.5, adversary_from="runs/a", env_steps=400,
+        seed=3)
+    calls.clear()
+    sweep = reports.alpha_sweep(_fake_evaluator(calls), p, [0.0, 0.7], seed=1)
+    assert [c[0] for c in calls] == ["random", "adversary"] and "zero" not in sweep  # zero does not depend on alpha
+    assert sweep["adversary"]["success_once"] == [1.0, 0.0] and sweep["run"] == "runs/p"
+    valve = reports.valve_curves(_fake_evaluator([]), p, 0.8, seed=1)
+    assert valve["alphas"] == [0.8] and valve["zero"]["valve_angle"]["mean"] == [[0.0, 1.0, 2.0]]
+    assert "valve_angle" not in res["zero"]  # only the valve report keeps the traces
+    # Without an adversary, the protagonist's params fill the unused slot.
+    calls.clear()
+    reports.table(_fake_evaluator(calls), _pairing(None, sources=("zero",)), [0.0], seed=1)
+    assert calls == [("zero", [0.0], "pro")]
+
+
+def test_two_arm_entry_takes_alpha_one_from_the_table_or_evaluates_it():
+    calls = []
+    p = _pairing(dataclasses.replace(_policy("runs/a"), actor_params="adv"), task="DoubleArmPick")
+    with_one = reports.table(_fake_evaluator(calls), p, [0.0, 1.0], seed=0)
+    calls.clear()
+    entry = reports.two_arm(with_one, _fake_evaluator(calls), p, seed=0)
+    assert calls == []  # alpha 1 is in the table
+    assert entry["alpha"] == 1.0 and entry["episodes"] == 4 and entry["random"]["return"] == 1.0
+    assert list(entry)[:5] == ["run", "task", "algo", "adversary_from", "env_steps"]
+    without = reports.table(_fake_evaluator([]), p, [0.5], seed=0)
+    entry = reports.two_arm(without, _fake_evaluator(calls), p, seed=0)
+    assert [c[1] for c in calls] == [[1.0]] * 3 and entry["adversary"]["success_once"] == 0.0
+
+
+def test_pair_drops_the_missing_adversary_and_checks_the_pairing(capsys):
+    import types
+
+    compiled = types.SimpleNamespace(env=lambda task, physics: ("env", task, physics))
+    pro = _policy("runs/p", "PointReach", "sac")
+    p = reports.pair(pro, None, ["zero", "random", "adversary"], False, compiled)
+    assert p.sources == ("zero", "random") and "has no trained adversary" in capsys.readouterr().err
+    assert p.env == ("env", "PointReach", "fast") and p.cfg.protagonist.hidden == (16, 16)
+    greedy = dataclasses.replace(_policy("runs/a", "PointReach"), can_sample=False)
+    p = reports.pair(pro, greedy, ["adversary"], False, compiled)
+    assert p.adversary_deterministic and "acts deterministically" in capsys.readouterr().err
+    assert p.sources == ("adversary",)
+    with pytest.raises(runs.UsageError, match="is a DClawTurnFixed policy"):
+        reports.pair(pro, _policy("runs/a"), ["zero"], False, compiled)
+    with pytest.raises(runs.UsageError, match="needs an adversary"):
+        reports.mismatch(_pairing(None), 2, 0.5, "adversary", seed=0)
+
+
+def test_compiled_shares_evaluators_and_exploiters_across_training_alphas(monkeypatch):
+    made = []
+    monkeypatch.setattr(reports, "make_evaluator", lambda env, cfg, episodes, adversary_deterministic: made.append(
+        (cfg.alpha, episodes, adversary_deterministic)) or len(made))
+    monkeypatch.setattr(reports, "Exploiter", lambda env, cfg, budget, episodes: made.append(("x", budget)) or "x")
+    compiled = reports.Compiled(episodes=6)
+    a, b = _pairing(), _pairing()
+    b = dataclasses.replace(b, cfg=dataclasses.replace(b.cfg, alpha=0.9))
+    assert compiled.evaluator(a) == compiled.evaluator(b) == 1  # alpha is the evaluator's argument
+    assert compiled.evaluator(dataclasses.replace(a, adversary_deterministic=True)) == 2
+    assert made == [(0.5, 6, False), (0.5, 6, True)]
+    budget = ExploitBudget(iterations=2)
+    assert compiled.exploiter(a, budget) == compiled.exploiter(b, budget) == "x" and len(made) == 3
+    calls = []
+    fake = lambda pro, alphas, seeds, eval_seed, log: calls.append((pro, alphas, seeds, eval_seed)) or {}  # noqa: E731
+    assert reports.exploitability(fake, a, [0.5, 0.8], 3, seed=7) == {}
+    assert calls == [("pro", [0.5, 0.8], [0, 1, 2], 7)]
+
+
+def test_sim2sim_robel_runs_each_cell_next_to_the_table(tmp_path, monkeypatch):
+    from advjax import sim2sim
+
+    episodes = []
+
+    def fake_episodes(policy, disturbance, n, model):
+        episodes.append((disturbance.source, disturbance.alpha, n, model, disturbance.deterministic))
+        v = 1.0 if disturbance.source == "zero" else 0.5 - disturbance.alpha / 2
+        return {"success_once": v, "success_final": v, "mean_return": -v}
+
+    monkeypatch.setattr(sim2sim, "mujoco_c_episodes", fake_episodes)
+    monkeypatch.setattr(reports, "load_policy", lambda path: path)
+    pro_npz = str(tmp_path / "policy_protagonist.npz")
+    mjx = {s: {"success_once": [1.0, 0.4], "success_final": [1.0, 0.4], "return": [-1.0, -2.0], "episodes": 9}
+           for s in ("zero", "random")}
+    entry = reports.sim2sim_robel(_policy(pro_npz), None, mjx, ["zero", "random", "adversary"], [0.0, 0.2],
+                                  episodes=5, mjx_episodes=9, seed=0, deterministic_adversary=False)
+    # zero is one trajectory (repeated per alpha); "adversary" without an export is skipped
+    assert episodes == [("zero", 0.0, 1, "robel", False), ("random", 0.0, 5, "robel", False),
+                        ("random", 0.2, 5, "robel", False)]
+    assert entry["zero"]["success_once"] == {"robel": [1.0, 1.0], "mjx": [1.0, 0.4]} and "adversary" not in entry
+    assert entry["random"]["mean_return"] == {"robel": [-0.5, -0.4], "mjx": [-1.0, -2.0]}
+    assert entry["mean_abs_diff"] == pytest.approx(100 * abs(0.4 - 0.4))  # only the disturbed cell at 0.2
+    assert entry["episodes"] == 5 and entry["mjx_episodes"] == 9 and entry["policy"] == pro_npz
+    table = report_format.format_robel(entry)
+    assert "| zero (one trajectory) | ROBEL 100% / MJX 100% | ROBEL 100% / MJX 40% |" in table
+    assert "MuJoCo C, 5 ep.) vs MJX (fast, 9 ep.)" in table
+
+
+# ---- what stdout and the .md show ------------------------------------------------------------------------------
+def _result(algo="adv-sac", task="PointReach"):
+    cell = {"success_once": [1.0, 0.5], "success_final": [1.0, 0.25], "return": [-1.0, -2.5]}
+    return {"alphas": [0.0, 0.8], "zero": cell, "random": cell, "run": "runs/p", "task": task, "algo": algo,
+            "train_alpha": 0.6, "env_steps": 12345}
+
+
+def test_policy_section_says_how_it_was_trained_and_holds_its_tables():
+    text = report_format.format_policy(_result(), "internal")
+    lines = text.splitlines()
+    assert lines[0] == "## runs/p (adv-sac, trained alpha 0.6, 12,345 env steps)"
+    assert "| adv-sac success_once | alpha=0 | alpha=0.8 |" in lines and "| random | 100% | 50% |" in lines
+    assert "| adv-sac success_final | alpha=0 | alpha=0.8 |" in lines and "| random | -1.0 | -2.5 |" in lines
+    assert report_format.format_policy(_result("sac"), "internal").startswith("## runs/p (sac, no disturbance in")
+    pick = report_format.format_policy(_result(task="DoubleArmPick"), "external")
+    assert "trained against the second robot at alpha 1" in pick and "| random robot | 100% | 50% |" in pick
+    assert report_format.format_summary([], []) == ""
+    assert report_format.success_metrics({"zero": {"success_once": [1.0]}}) == ["success_once"]

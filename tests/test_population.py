@@ -2,15 +2,18 @@
 
 import jax
 import numpy as np
+import pytest
 
 import envs
 from advjax.population import make_population, member, member_keys
-from advjax.sac import SACConfig
-from advjax.training import TrainConfig, make_trainer
+from advjax.config import SACConfig
+from advjax.config import TrainConfig
+from advjax.training import make_trainer
 
 SAC = SACConfig(hidden=(16, 16), critic_hidden=(16, 16), batch_size=64)
 
 
+@pytest.mark.slow
 def test_population_member_equals_single_run_with_same_key_and_alpha():
     env = envs.make("PointReach")
     cfg = TrainConfig(task="PointReach", alpha=0.5, num_envs=8, iterations=2, iterations_per_chunk=2,
@@ -39,6 +42,7 @@ def _npz(path):
         return {k: z[k] for k in z.files if k != "header"}
 
 
+@pytest.mark.slow
 def test_population_cli_exports_members_equal_to_lone_runs_and_resumes_exactly(tmp_path):
     import json
 
@@ -81,6 +85,7 @@ def test_population_cli_exports_members_equal_to_lone_runs_and_resumes_exactly(t
     assert train.main(["--resume", str(part_dir), "--alpha", "0.3"]) == 2
 
 
+@pytest.mark.slow
 def test_evaluate_population_run_members_seed_spread_and_exploitability(tmp_path, capsys):
     import json
 

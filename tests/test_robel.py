@@ -4,7 +4,6 @@ Needs the cached model (`python -m envs.robel`, which .ci/run runs); without it 
 skipped locally and fail under CI.
 """
 
-import io
 import os
 import zipfile
 
@@ -17,7 +16,7 @@ from mujoco import mjx
 
 import envs
 from advjax import sim2sim
-from advjax.deploy import task
+from advjax.disturbance import Disturbance
 from envs import dclaw, robel
 
 # A pose in which the middle finger's tip sits in the thumb's fingertip plate and bracket (found by sampling
@@ -70,10 +69,11 @@ def test_reference_loads_with_robels_settings(ref):
     assert m.nu == 9 and len(ref.claw_qpos) == 9
 
 
+@pytest.mark.slow
 def test_reset_observation_and_first_zero_action_reward_match_the_env(ref, env):
     """ROBEL's model and the MJX env: the same reset observation and zero-action first-step reward."""
     zero = lambda obs: np.zeros(9)  # noqa: E731
-    c = sim2sim.mujoco_c_episodes(zero, task.Disturbance("none", 0.0), 1, episode_length=1, model="robel",
+    c = sim2sim.mujoco_c_episodes(zero, Disturbance("zero", 0.0), 1, episode_length=1, model="robel",
                                   trajectories=True)
     s0 = env.reset(jax.random.key(0))
     d = ref.reset_data(dclaw.RESET_POSE)
@@ -97,6 +97,7 @@ def test_overlapping_fingers_collide_in_both_models_and_not_with_tips_only(ref, 
     assert finger_contacts(old, mujoco.MjData(old), env.claw_qpos, OVERLAP) == []
 
 
+@pytest.mark.slow
 def test_mjx_finds_the_finger_contact_as_mujoco_c_does(env):
     """Same touching geom pairs in both engines; depths within 2 mm (MJX's capsule-box is its own algorithm)."""
     m = env.c_model()
@@ -113,6 +114,7 @@ def test_mjx_finds_the_finger_contact_as_mujoco_c_does(env):
     assert dist.min() == pytest.approx(c_deepest, abs=2e-3)
 
 
+@pytest.mark.slow
 def test_fast_keeps_the_touching_contacts_of_its_capped_solver_set():
     """fast passes only the 16 deepest contact slots to MJX's solver; at the overlap pose (and the reset)
     every touching contact of the uncapped model is among them."""
@@ -175,9 +177,9 @@ def test_evaluate_refuses_robel_without_the_cache(tmp_path, monkeypatch, capsys)
 
 
 def test_robel_gap_averages_disturbed_cells_only():
-    import evaluate
+    from advjax import reports
 
     cell = lambda r, m: {"success_once": {"robel": r, "mjx": m}}  # noqa: E731
     entry = {"alphas": [0.0, 0.5, 0.8], "zero": cell([0.0] * 3, [1.0] * 3),
              "random": cell([1.0, 0.9, 0.5], [1.0, 1.0, 0.7]), "adversary": cell([0.2, 0.4, 0.1], [0.2, 0.4, 0.2])}
-    assert evaluate.robel_gap(entry) == pytest.approx(100 * (0.1 + 0.2 + 0.0 + 0.1) / 4)
+    assert reports.robel_gap(entry) == pytest.approx(100 * (0.1 + 0.2 + 0.0 + 0.1) / 4)

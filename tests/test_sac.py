@@ -18,12 +18,10 @@ from advjax.networks import (
     sample_tanh_gaussian,
     tanh_gaussian_log_prob,
 )
+from advjax.config import SACConfig
 from advjax.nstep import nstep_transitions
 from advjax.sac import (
-    SACConfig,
-    Transition,
     actor_loss,
-    alpha_loss,
     critic_loss,
     critic_target,
     fused_losses,
@@ -31,7 +29,9 @@ from advjax.sac import (
     make_sac,
     polyak,
     resolve_target_entropy,
+    temperature_loss,
 )
+from advjax.types import Transition
 
 OBS, ACT, B = 3, 2, 8
 # grad_clip set so the optimiser-state layout matches every variant built from TINY.
@@ -76,12 +76,12 @@ def test_critic_loss_equals_hand_computation(tiny):
     key = jax.random.key(2)
     # Make the target network differ from the online one, so a mix-up would show.
     target_params = jax.tree.map(lambda x: 1.5 * x, state.critic_params)
-    log_alpha = jnp.log(0.3)
+    log_temperature = jnp.log(0.3)
 
     @jax.jit
     def loss_and_parts(state, target_params, batch):
         loss, aux = critic_loss(
-            state.critic_params, target_params, state.actor_params, log_alpha, batch, key,
+            state.critic_params, target_params, state.actor_params, log_temperature, batch, key,
             critic_apply=sac.critic_apply, actor_apply=sac.actor_apply, cfg=cfg,
         )
         # The pieces of the target, rebuilt from the public networks and the same key.
@@ -140,13 +140,13 @@ def test_max_objective_on_negated_reward_negates_targets(tiny):
     batch = _random_batch(jax.random.key(3), discount=0.0)  # zero next values
     negated = batch.replace(reward=-batch.reward)
     kw = dict(critic_apply=sac.critic_apply, actor_apply=sac.actor_apply, cfg=TINY)
-    args = (state.critic_params, state.target_critic_params, state.actor_params, state.log_alpha)
+    args = (state.critic_params, state.target_critic_params, state.actor_params, state.log_temperature)
     _, aux = critic_loss(*args, batch, jax.random.key(4), **kw)
     _, aux_neg = critic_loss(*args, negated, jax.random.key(4), **kw)
     np.testing.assert_allclose(aux_neg["target"], -aux["target"], rtol=1e-6)
     np.testing.assert_allclose(aux["target"], batch.reward, rtol=1e-6)
     # The literal adversary's critic learns the protagonist-style target of r.
-    literal = dataclasses.replace(TINY, objective="min_literal")
+    literal = dataclasses.replace(TINY, objective="literal")
     _, aux_lit = critic_loss(*args, _random_batch(jax.random.key(3)), jax.random.key(4), **{**kw, "cfg": literal})
     _, aux_max = critic_loss(*args, _random_batch(jax.random.key(3)), jax.random.key(4), **kw)
     np.testing.assert_allclose(aux_lit["target"], aux_max["target"], rtol=1e-6)
@@ -160,7 +160,7 @@ def linear_critic_step():
     critic_apply = lambda params, obs, a: jnp.stack([a @ c, a @ c + 1.0], axis=-1)
     actor = Actor(ACT, TINY.hidden)
     obs = jax.random.normal(jax.random.key(5), (512, OBS))
-    log_alpha = jnp.log(1e-4)  # entropy negligible: only the Q term drives the step
+    log_temperature = jnp.log(1e-4)  # entropy negligible: only the Q term drives the step
     key = jax.random.key(7)
 
     @jax.jit
@@ -170,9 +170,9 @@ def linear_critic_step():
         mean, log_std = actor.apply(params, obs)
         a, lp = sample_tanh_gaussian(mean, log_std, key)
         out = {}
-        for objective, direction in (("max", 1.0), ("min_literal", -1.0)):
+        for objective, direction in (("consistent", 1.0), ("literal", -1.0)):
             kw = dict(critic_apply=critic_apply, actor_apply=actor.apply, cfg=dataclasses.replace(TINY, objective=objective))
-            loss_fn = lambda p: actor_loss(p, None, log_alpha, obs, key, **kw)
+            loss_fn = lambda p: actor_loss(p, None, log_temperature, obs, key, **kw)
             (loss, log_pi), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
             new_params = optax.apply_updates(params, jax.tree.map(lambda g: -1e-2 * g, grads))
             # The loss is literally mean(alpha * log_pi -/+ min Q).
@@ -183,7 +183,7 @@ def linear_critic_step():
     return jax.device_get(run(jax.random.key(6)))
 
 
-@pytest.mark.parametrize("objective, direction", [("max", 1.0), ("min_literal", -1.0)])
+@pytest.mark.parametrize("objective, direction", [("consistent", 1.0), ("literal", -1.0)])
 def test_actor_moves_along_or_against_a_linear_critic(linear_critic_step, objective, direction):
     loss, want, log_pi_err, moved = linear_critic_step[objective]
     np.testing.assert_allclose(loss, want, rtol=1e-5, atol=1e-7)
@@ -302,10 +302,10 @@ def test_networks_shapes_and_bounds(tiny):
 
 
 def test_alpha_loss_direction():
-    # Entropy below target (log_pi high) must raise alpha: d loss / d log_alpha < 0.
-    g = jax.grad(alpha_loss)(jnp.log(0.2), jnp.full((4,), 3.0), -2.0)
+    # Entropy below target (log_pi high) must raise alpha: d loss / d log_temperature < 0.
+    g = jax.grad(temperature_loss)(jnp.log(0.2), jnp.full((4,), 3.0), -2.0)
     assert g < 0
-    g = jax.grad(alpha_loss)(jnp.log(0.2), jnp.full((4,), -5.0), -2.0)
+    g = jax.grad(temperature_loss)(jnp.log(0.2), jnp.full((4,), -5.0), -2.0)
     assert g > 0
 
 
@@ -330,14 +330,14 @@ def test_delayed_actor_and_polyak(delayed, tiny):
             np.array_equal(a, b) for a, b in zip(jax.tree.leaves(state.actor_params), jax.tree.leaves(new.actor_params))
         )
         assert actor_changed == (i % 2 == 0)
-        assert (new.log_alpha != state.log_alpha) == (i % 2 == 0)
+        assert (new.log_temperature != state.log_temperature) == (i % 2 == 0)
         flags.append(float(metrics["actor_updated"]))
         expected_target = jax.tree.map(
             lambda t, o: (1 - cfg.tau) * t + cfg.tau * o, state.target_critic_params, new.critic_params
         )
         for got, want in zip(jax.tree.leaves(new.target_critic_params), jax.tree.leaves(expected_target)):
             np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
-        assert set(metrics) >= {"critic_loss", "actor_loss", "alpha_loss", "temperature", "q_mean", "entropy"}
+        assert set(metrics) >= {"critic_loss", "actor_loss", "temperature_loss", "temperature", "q_mean", "entropy"}
         assert all(np.isfinite(v) for v in metrics.values())
         state = new
     assert flags == [1.0, 0.0, 1.0]
@@ -351,17 +351,17 @@ def _separate_reference(sac, cfg, state, batch, key):
     """What fused_update must equal, as three separate value_and_grad steps from the public pieces.
 
     Same keys as the update; the actor step is taken on the PRE-update critic, the alpha step with its log_pi.
-    Returns (new state, (actor grads, critic grads, log_alpha grad)).
+    Returns (new state, (actor grads, critic grads, log_temperature grad)).
     """
     critic_key, actor_key = jax.random.split(key)
     kw = dict(critic_apply=sac.critic_apply, actor_apply=sac.actor_apply, cfg=cfg)
     _, g_critic = jax.value_and_grad(critic_loss, has_aux=True)(
-        state.critic_params, state.target_critic_params, state.actor_params, state.log_alpha, batch, critic_key, **kw
+        state.critic_params, state.target_critic_params, state.actor_params, state.log_temperature, batch, critic_key, **kw
     )
     (_, log_pi), g_actor = jax.value_and_grad(actor_loss, has_aux=True)(
-        state.actor_params, state.critic_params, state.log_alpha, batch.obs, actor_key, **kw
+        state.actor_params, state.critic_params, state.log_temperature, batch.obs, actor_key, **kw
     )
-    _, g_alpha = jax.value_and_grad(alpha_loss)(state.log_alpha, log_pi, resolve_target_entropy(cfg, ACT))
+    _, g_alpha = jax.value_and_grad(temperature_loss)(state.log_temperature, log_pi, resolve_target_entropy(cfg, ACT))
 
     def step(lr, clip, grads, params, opt_state):
         updates, opt_state = make_optimizer(lr, clip).update(grads, opt_state, params)
@@ -371,10 +371,10 @@ def _separate_reference(sac, cfg, state, batch, key):
     critic_params, critic_opt_state = step(
         cfg.critic_lr, cfg.grad_clip, g_critic, state.critic_params, state.critic_opt_state
     )
-    log_alpha, alpha_opt_state = step(cfg.alpha_lr, None, g_alpha, state.log_alpha, state.alpha_opt_state)
+    log_temperature, temperature_opt_state = step(cfg.temperature_lr, None, g_alpha, state.log_temperature, state.temperature_opt_state)
     new = state.replace(
         actor_params=actor_params, actor_opt_state=actor_opt_state, critic_params=critic_params,
-        critic_opt_state=critic_opt_state, log_alpha=log_alpha, alpha_opt_state=alpha_opt_state,
+        critic_opt_state=critic_opt_state, log_temperature=log_temperature, temperature_opt_state=temperature_opt_state,
         target_critic_params=polyak(state.target_critic_params, critic_params, cfg.tau), steps=state.steps + 1,
     )
     return new, (g_actor, g_critic, g_alpha)
@@ -386,13 +386,13 @@ def _assert_trees_close(got, want, rtol=1e-5, atol=1e-6):
         np.testing.assert_allclose(g, w, rtol=rtol, atol=atol)
 
 
-@pytest.fixture(scope="module", params=["max", "min_literal"])
+@pytest.fixture(scope="module", params=["consistent", "literal"])
 def fused_and_reference(request, tiny):
     """Two fused updates and their reference from a state whose target and temperature differ from init."""
     cfg = dataclasses.replace(TINY, fused_update=True, objective=request.param, tau=0.1)
     sac = make_sac(OBS, ACT, cfg)
     state = tiny[1].replace(
-        target_critic_params=jax.tree.map(lambda x: 1.5 * x, tiny[1].critic_params), log_alpha=jnp.log(0.3)
+        target_critic_params=jax.tree.map(lambda x: 1.5 * x, tiny[1].critic_params), log_temperature=jnp.log(0.3)
     )
     batches = [_random_batch(jax.random.key(40 + i)) for i in range(2)]
     keys = [jax.random.key(50 + i) for i in range(2)]
@@ -402,7 +402,7 @@ def fused_and_reference(request, tiny):
         ref, fused, out = state, state, []
         for batch, key in zip(batches, keys):  # two steps, so the second Adam step depends on gradient sizes
             grads_fused = jax.grad(fused_losses, has_aux=True)(
-                (fused.actor_params, fused.critic_params, fused.log_alpha), fused.target_critic_params, batch,
+                (fused.actor_params, fused.critic_params, fused.log_temperature), fused.target_critic_params, batch,
                 *jax.random.split(key), critic_apply=sac.critic_apply, actor_apply=sac.actor_apply, cfg=cfg,
                 target_entropy=resolve_target_entropy(cfg, ACT),
             )[0]
@@ -414,19 +414,20 @@ def fused_and_reference(request, tiny):
     return jax.device_get(run(state))
 
 
+@pytest.mark.slow
 def test_fused_update_equals_three_separate_steps(fused_and_reference):
     ref, fused, steps = fused_and_reference
     for grads_fused, grads_ref, metrics in steps:
         # Each parameter group gets exactly the gradient of its own loss.
         _assert_trees_close(grads_fused, grads_ref)
         assert set(metrics) == {"critic_loss", "q_mean", "temperature", "actor_updated", "actor_loss",
-                                "alpha_loss", "entropy"}
+                                "temperature_loss", "entropy"}
         assert all(np.isfinite(v) for v in metrics.values()) and metrics["actor_updated"] == 1.0
-    for name in ("actor_params", "critic_params", "target_critic_params", "log_alpha",
-                 "actor_opt_state", "critic_opt_state", "alpha_opt_state"):
+    for name in ("actor_params", "critic_params", "target_critic_params", "log_temperature",
+                 "actor_opt_state", "critic_opt_state", "temperature_opt_state"):
         _assert_trees_close(getattr(fused, name), getattr(ref, name))
     assert int(fused.steps) == 2
-    np.testing.assert_allclose(steps[-1][2]["temperature"], np.exp(ref.log_alpha), rtol=1e-6)
+    np.testing.assert_allclose(steps[-1][2]["temperature"], np.exp(ref.log_temperature), rtol=1e-6)
 
 
 def test_fused_update_differs_from_the_default_order(tiny):
@@ -443,7 +444,7 @@ def test_fused_update_differs_from_the_default_order(tiny):
         new_default, m_default = default.update(state, batch, key)
         new_fused, m_fused = fused.update(state, batch, key)
         actor_key = jax.random.split(key)[1]
-        loss_on = lambda critic: actor_loss(state.actor_params, critic, state.log_alpha, batch.obs, actor_key, **kw)[0]
+        loss_on = lambda critic: actor_loss(state.actor_params, critic, state.log_temperature, batch.obs, actor_key, **kw)[0]
         return state, new_default, m_default, new_fused, m_fused, loss_on(state.critic_params), loss_on(
             new_default.critic_params
         )
@@ -531,7 +532,7 @@ def _bandit_batch(key, batch_size):
 @pytest.fixture(scope="module")
 def bandit_errors():
     cfg = SACConfig(
-        hidden=(32, 32), critic_hidden=(32, 32), actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3,
+        hidden=(32, 32), critic_hidden=(32, 32), actor_lr=1e-3, critic_lr=1e-3, temperature_lr=1e-3,
         gamma=0.5, init_temperature=0.1, batch_size=128,
     )
     sac = make_sac(2, 2, cfg)
@@ -558,6 +559,7 @@ def bandit_errors():
     return [float(x) for x in train_and_eval(jax.random.key(0))]
 
 
+@pytest.mark.slow
 def test_sac_learns_a_continuous_bandit(bandit_errors):
     trained, untrained, random = bandit_errors
     # Zero action scores E||obs||^2 = 2/3, a uniform random one 4/3.
@@ -577,7 +579,7 @@ def test_sac_learns_a_continuous_bandit(bandit_errors):
         ("tau", 2.0, "tau"),
         ("actor_lr", 0.0, "actor_lr"),
         ("critic_lr", -1e-3, "critic_lr"),
-        ("alpha_lr", 0.0, "alpha_lr"),
+        ("temperature_lr", 0.0, "temperature_lr"),
         ("init_temperature", 0.0, "init_temperature"),
         ("batch_size", 0, "batch_size"),
         ("reward_scale", -1.0, "reward_scale"),
@@ -604,4 +606,4 @@ def test_fused_update_rejects_a_delayed_actor():
 
 def test_config_defaults_are_valid():
     cfg = SACConfig(hidden=[8, 8])
-    assert cfg.hidden == (8, 8) and cfg.objective == "max" and cfg.target_entropy is None
+    assert cfg.hidden == (8, 8) and cfg.objective == "consistent" and cfg.target_entropy is None

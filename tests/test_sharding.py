@@ -17,13 +17,14 @@ import pytest
 
 import envs
 import train as train_cli
-from advjax.sac import SACConfig
+from advjax.config import SACConfig
 from advjax.sharding import make_mesh, shard_train_state
-from advjax.training import TrainConfig, make_trainer
+from advjax.config import TrainConfig
+from advjax.training import make_trainer
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_SAC = SACConfig(hidden=(16, 16), critic_hidden=(16, 16), batch_size=32, gamma=0.9, actor_lr=1e-3,
-                     critic_lr=1e-3, alpha_lr=1e-3, init_temperature=0.05)
+                     critic_lr=1e-3, temperature_lr=1e-3, init_temperature=0.05)
 
 
 def tiny_config(**kw):
@@ -109,6 +110,7 @@ def four_device_check():
     print(f"OK unsharded {t1 - t0:.1f} s, sharded {t2 - t1:.1f} s")
 
 
+@pytest.mark.slow
 def test_four_devices_equal_one_device_with_same_global_batch_and_key():
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu",
            "TF_CPP_MIN_LOG_LEVEL": "3", "PYTHONPATH": os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")])}
@@ -117,6 +119,7 @@ def test_four_devices_equal_one_device_with_same_global_batch_and_key():
     assert proc.returncode == 0 and "OK" in proc.stdout, proc.stdout[-3000:] + proc.stderr[-5000:]
 
 
+@pytest.mark.slow
 def test_one_device_mesh_is_bit_identical_to_no_mesh():
     env = envs.make("PointReach")
     cfg = tiny_config(iterations_per_chunk=1)
@@ -128,6 +131,35 @@ def test_one_device_mesh_is_bit_identical_to_no_mesh():
     assert train_cli.make_device_mesh() is None  # one device: train.py builds no mesh
     with pytest.raises(train_cli.UsageError, match="--devices must be between 1 and 1"):
         train_cli.make_device_mesh(2)
+
+
+def test_mesh_helpers_on_one_device_lay_out_the_train_state_and_name_indivisible_sizes():
+    """The mesh helpers without a training chunk: one device splits nothing, a state placed on its mesh keeps
+    its values with the buffer rows as the only data-split leaves, and sizes are checked per device count."""
+    from types import SimpleNamespace
+
+    from advjax import sharding
+
+    mesh = make_mesh(jax.devices()[:1])
+    assert sharding.device_count(None) == sharding.device_count(mesh) == 1 and not sharding.is_sharded(mesh)
+    tree = {"x": np.arange(4.0)}
+    assert sharding.constrain_batch(tree, mesh) is tree and sharding.constrain_replicated(tree, None) is tree
+    two = SimpleNamespace(devices=np.empty(2, dtype=object))  # what the helpers read of a 2-device mesh
+    assert sharding.is_sharded(two)
+    sharding.check_divisible("num_envs", 8, two)
+    with pytest.raises(ValueError, match=r"num_envs \(7\) must be divisible by the number of devices \(2\)"):
+        sharding.check_divisible("num_envs", 7, two)
+    ts = make_trainer(envs.make("PointReach"), tiny_config()).init(jax.random.key(0))
+    assert shard_train_state(ts, None) is ts
+    specs = sharding.train_state_shardings(ts, mesh)
+    rows = {id(x) for x in jax.tree.leaves(specs.buffer.data)}
+    assert rows and all(s.spec == sharding.data_sharding(mesh).spec for s in jax.tree.leaves(specs.buffer.data))
+    others = [s for s in jax.tree.leaves(specs) if id(s) not in rows]
+    assert others and all(s.spec == sharding.replicated(mesh).spec for s in others)
+    placed = shard_train_state(ts, mesh)
+    data = lambda t: (jax.random.key_data(t.key), t.replace(key=None))  # noqa: E731
+    for a, b in zip(jax.tree.leaves(data(ts)), jax.tree.leaves(data(placed))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 if __name__ == "__main__":

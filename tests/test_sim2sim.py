@@ -13,9 +13,11 @@ import pytest
 
 import envs
 from advjax import sim2sim
-from advjax.deploy import task
+from advjax.disturbance import Disturbance
 from advjax.policy import export_policy, load_policy
-from advjax.sac import SACConfig, make_sac
+from advjax.config import SACConfig
+from advjax.sac import make_sac
+from envs import dclaw
 from envs.dclaw import HALF_RANGE
 
 PHYSICS = "fast"
@@ -63,7 +65,7 @@ def export_random_policy(path, seed):
 
 def _margin(valve, target):
     """Smallest distance of any step's |error| from the success / bonus thresholds (0.1, 0.25)."""
-    d = np.abs(np.asarray(task.angle_error(np.asarray(valve[1:]), target), np.float64))
+    d = np.abs(np.asarray(dclaw.angle_error(np.asarray(valve[1:]), target, xp=np), np.float64))
     return float(np.min(np.abs(d[:, None] - np.array([0.1, 0.25]))))
 
 
@@ -71,10 +73,10 @@ def pick_target(policy):
     """A target angle the policy's own C trajectory reaches (so success is not trivially 0 on both sides),
     with every step's error well away from the reward thresholds (so float32 MJX cannot flip a bonus)."""
     best = None
-    base = sim2sim.mujoco_c_episodes(policy, task.Disturbance("none", 0.0), 1, PHYSICS, T)["valve"][0][-1]
+    base = sim2sim.mujoco_c_episodes(policy, Disturbance("zero", 0.0), 1, PHYSICS, T)["valve"][0][-1]
     for off in np.linspace(-0.06, 0.06, 13):
         target = float(base + off)
-        c = sim2sim.mujoco_c_episodes(policy, task.Disturbance("none", 0.0), 1, PHYSICS, T,
+        c = sim2sim.mujoco_c_episodes(policy, Disturbance("zero", 0.0), 1, PHYSICS, T,
                                       task_overrides={"target_angle": target})
         if c["success_once"] == 1.0:
             m = _margin(c["valve"][0], target)
@@ -96,7 +98,7 @@ def setup(tmp_path_factory):
 
 
 def mjx_rollout(setup, policy, disturbance=None):
-    """The MJX env under a NumPy policy, as advjax.deploy.compare.mjx_success steps it, with full traces."""
+    """The MJX env under a NumPy policy, as advjax.sim2sim.mjx_success steps it, with full traces."""
     s = setup["state0"]
     obs, q, r = [], [np.asarray(s.data.qpos)], []
     for _ in range(T):
@@ -113,7 +115,7 @@ def mjx_rollout(setup, policy, disturbance=None):
 
 
 def c_run(setup, policy, disturbance=None, **kw):
-    return sim2sim.mujoco_c_episodes(policy, disturbance or task.Disturbance("none", 0.0), 1, PHYSICS, T,
+    return sim2sim.mujoco_c_episodes(policy, disturbance or Disturbance("zero", 0.0), 1, PHYSICS, T,
                                      trajectories=True, task_overrides={"target_angle": setup["target"]}, **kw)
 
 
@@ -124,6 +126,7 @@ def _traj_error(c, ref):
 
 
 # ---- tests ------------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_reset_state_and_observation_equal_env_reset(setup):
     env, s0 = setup["env"], setup["state0"]
     d = env.c_reset_data(env.c_model())
@@ -133,9 +136,10 @@ def test_reset_state_and_observation_equal_env_reset(setup):
     rec = Recording(setup["policy"])
     c_run(setup, rec)
     np.testing.assert_allclose(rec.obs[0], np.asarray(s0.obs), atol=1e-6)
-    assert rec.obs[0][-1] == pytest.approx(float(task.angle_error(0.0, setup["target"])), abs=1e-6)
+    assert rec.obs[0][-1] == pytest.approx(float(dclaw.angle_error(0.0, setup["target"], xp=np)), abs=1e-6)
 
 
+@pytest.mark.slow
 def test_c_model_carries_profile_and_env_params(setup):
     env = setup["env"]
     m, mx = env.c_model(), env.model_with(env.default_params())
@@ -151,6 +155,7 @@ def test_c_model_carries_profile_and_env_params(setup):
     assert shifted.mj_model.pair_friction[plastic, 0] == pytest.approx(0.2)
 
 
+@pytest.mark.slow
 def test_same_actions_give_the_mjx_trajectory_and_negative_controls_break_it(setup, monkeypatch):
     actions = contact_actions()
     ref = mjx_rollout(setup, Scripted(actions))
@@ -175,6 +180,7 @@ def test_same_actions_give_the_mjx_trajectory_and_negative_controls_break_it(set
     monkeypatch.undo()
 
 
+@pytest.mark.slow
 def test_policy_success_and_return_agree_with_mjx(setup):
     policy = setup["policy"]
     ref = mjx_rollout(setup, policy)
@@ -187,7 +193,7 @@ def test_policy_success_and_return_agree_with_mjx(setup):
     assert c["return_std"] == 0.0 and len(c["valve"][0]) == T + 1
 
 
-class RecordingDisturbance(task.Disturbance):
+class RecordingDisturbance(Disturbance):
     def __init__(self, *args, **kw):
         super().__init__(*args, **kw)
         self.drawn = []
@@ -198,6 +204,7 @@ class RecordingDisturbance(task.Disturbance):
         return a
 
 
+@pytest.mark.slow
 def test_random_disturbance_uses_the_same_draws_as_mjx(setup):
     policy = setup["policy"]
     d_mjx, d_c, d_other = (RecordingDisturbance("random", 0.5, rng=np.random.default_rng(s)) for s in (8, 8, 9))
@@ -233,8 +240,9 @@ def reuse_compiled(setup, monkeypatch):
     assert envs.make is real_make
 
 
+@pytest.mark.slow
 def test_compare_reports_both_engines_side_by_side(setup, reuse_compiled):
-    out = sim2sim.compare(setup["path"], "none", 0.0, episodes=2, physics=PHYSICS, mjx_physics=PHYSICS,
+    out = sim2sim.compare(setup["path"], "zero", 0.0, episodes=2, physics=PHYSICS, mjx_physics=PHYSICS,
                           episode_length=T)
     assert len(reuse_compiled) == 2  # the C side and the MJX side each built the task
     c, m = out["mujoco_c"], out["mjx"]
@@ -246,8 +254,8 @@ def test_compare_reports_both_engines_side_by_side(setup, reuse_compiled):
     # the disturbance seed reaches both sides: each equals its own engine's run with that seed
     out = sim2sim.compare(setup["path"], "random", 0.5, episodes=1, seed=8, physics=PHYSICS, mjx_physics=PHYSICS,
                           episode_length=T)
-    c_ref = c_run(setup, setup["policy"], task.Disturbance("random", 0.5, rng=np.random.default_rng(8)))
-    mjx_ref = mjx_rollout(setup, setup["policy"], task.Disturbance("random", 0.5, rng=np.random.default_rng(8)))
+    c_ref = c_run(setup, setup["policy"], Disturbance("random", 0.5, rng=np.random.default_rng(8)))
+    mjx_ref = mjx_rollout(setup, setup["policy"], Disturbance("random", 0.5, rng=np.random.default_rng(8)))
     np.testing.assert_allclose(out["mujoco_c"]["valve"][0], c_ref["valve"][0], atol=1e-12)
     np.testing.assert_allclose(out["mjx"]["valve"][0], mjx_ref["qpos"][:, 9], atol=1e-6)
     assert out["mjx"]["mean_return"] == pytest.approx(mjx_ref["return_"], abs=1e-3)
@@ -255,14 +263,37 @@ def test_compare_reports_both_engines_side_by_side(setup, reuse_compiled):
 
 @pytest.mark.parametrize("source, alpha, adversary", [("wind", 0.5, False), ("random", -0.1, False),
                                                        ("random", math.nan, False), ("adversary", 0.5, False)])
+@pytest.mark.slow
 def test_bad_source_or_alpha_raises(setup, source, alpha, adversary):
     with pytest.raises(ValueError):
         sim2sim.compare(setup["path"], source, alpha, episodes=1, physics=PHYSICS, mjx_physics=PHYSICS,
                         episode_length=T)
 
 
+@pytest.mark.slow
 def test_bad_episodes_or_physics_raise(setup):
     with pytest.raises(ValueError):
-        sim2sim.mujoco_c_episodes(setup["policy"], task.Disturbance("none", 0.0), 0, PHYSICS, T)
+        sim2sim.mujoco_c_episodes(setup["policy"], Disturbance("zero", 0.0), 0, PHYSICS, T)
     with pytest.raises(ValueError):
-        sim2sim.mujoco_c_episodes(setup["policy"], task.Disturbance("none", 0.0), 1, "exact", T)
+        sim2sim.mujoco_c_episodes(setup["policy"], Disturbance("zero", 0.0), 1, "exact", T)
+
+
+def test_c_episodes_alone_see_the_reset_observation_and_reproduce_the_seeded_pushes(tmp_path):
+    """The MuJoCo C side without any MJX compile: the policy's first observation is the env's reset one, a
+    deterministic run repeats exactly, and the random source's pushes follow the disturbance's seed."""
+    steps = 5
+    rec = Recording(lambda obs: np.zeros(9))
+    c = sim2sim.mujoco_c_episodes(rec, Disturbance("zero", 0.0), 2, PHYSICS, steps, trajectories=True)
+    reset_obs = dclaw.observe(np.float32(dclaw.RESET_POSE), 0.0, np.zeros(9), math.pi, xp=np)
+    np.testing.assert_allclose(rec.obs[0], reset_obs, atol=1e-6)
+    np.testing.assert_allclose(rec.obs[steps], reset_obs, atol=1e-6)  # the second episode starts from reset
+    assert len(rec.obs) == 2 * steps and len(c["valve"][0]) == len(c["claw"][0]) == steps + 1
+    assert c["return_std"] == 0.0 and c["mean_return"] == pytest.approx(sum(c["rewards"][0]))
+    assert c["success_once"] == 0.0 and c["mean_return"] < 0  # zero actions leave the valve at 0, far from pi
+    pushed = [sim2sim.mujoco_c_episodes(rec, Disturbance("random", 0.5, rng=np.random.default_rng(s)), 1, PHYSICS,
+                                        steps)["valve"][0] for s in (1, 1, 2)]
+    assert pushed[0] == pushed[1] and pushed[0] != pushed[2] and pushed[0] != c["valve"][0]
+    with pytest.raises(ValueError, match="unknown disturbance source"):
+        sim2sim.compare(str(tmp_path / "never-read.npz"), "wind", 0.5, episodes=1)
+    with pytest.raises(ValueError, match="adversary_path"):
+        sim2sim.compare(str(tmp_path / "never-read.npz"), "adversary", 0.5, episodes=1)

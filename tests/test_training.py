@@ -14,11 +14,12 @@ import train as train_cli
 from advjax import checkpoint, disturbance
 from advjax.evaluation import evaluate_policies, make_evaluator, make_target_check, target_met
 from advjax.policy import load_policy
-from advjax.sac import SACConfig
-from advjax.training import TrainConfig, make_trainer
+from advjax.config import SACConfig
+from advjax.config import TrainConfig
+from advjax.training import make_trainer
 
 SMALL_SAC = SACConfig(hidden=(32, 32), critic_hidden=(32, 32), batch_size=128, gamma=0.9, actor_lr=1e-3,
-                      critic_lr=1e-3, alpha_lr=1e-3, init_temperature=0.05)
+                      critic_lr=1e-3, temperature_lr=1e-3, init_temperature=0.05)
 
 
 def point_config(**kw):
@@ -105,6 +106,7 @@ def test_evaluator_vmap_over_alpha_equals_each_alpha_alone(point_trainer):
     np.testing.assert_allclose(np.asarray(many["return"][0]), np.asarray(zero["return"][0]), rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_interleaved_updates_keep_the_rollout_and_act_on_updates_within_the_episode():
     env = envs.make("PointReach")  # 10 steps per episode
 
@@ -137,6 +139,7 @@ def test_interleaved_updates_keep_the_rollout_and_act_on_updates_within_the_epis
 
 
 # ---- determinism and resume ------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_same_seed_same_metrics_and_resume_equals_uninterrupted(tmp_path):
     cfg = point_config()
     ts_a, hist_a, *_ = train_cli.train(cfg, str(tmp_path / "a"), quiet=True, log=lambda *a: None)
@@ -165,6 +168,7 @@ def test_same_seed_same_metrics_and_resume_equals_uninterrupted(tmp_path):
     assert policy.meta["role"] == "protagonist" and policy.meta["task"] == "PointReach"
 
 
+@pytest.mark.slow
 def test_normalised_internal_run_shares_one_view_and_resumes_exactly(tmp_path):
     cfg = point_config(normalize_obs=True)
     ts_a, hist_a, env, tr = train_cli.train(cfg, str(tmp_path / "a"), quiet=True, log=lambda *a: None)
@@ -224,6 +228,7 @@ def learned(tmp_path_factory):
     return runs
 
 
+@pytest.mark.slow
 def test_sac_learns_point_reach_far_beyond_random(learned):
     cfg, ts, env = learned["sac"]
     ev = make_evaluator(env, cfg, episodes=64)
@@ -237,6 +242,7 @@ def test_sac_learns_point_reach_far_beyond_random(learned):
     assert res["zero"]["success_once"][0] > 0.8
 
 
+@pytest.mark.slow
 def test_trained_adversary_hurts_more_than_noise_of_same_alpha(learned):
     cfg, ts, env = learned["adv-sac"]
     args = (ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, [0.5])
@@ -251,6 +257,7 @@ def test_trained_adversary_hurts_more_than_noise_of_same_alpha(learned):
     assert adv < noise - 0.5, (clean, noise, adv, adv_greedy)
 
 
+@pytest.mark.slow
 def test_fresh_adversary_exploits_frozen_protagonist_beyond_noise(learned):
     from advjax.exploit import ExploitBudget, exploitability, format_exploit_table, train_adversaries
 
@@ -282,6 +289,7 @@ def test_fresh_adversary_exploits_frozen_protagonist_beyond_noise(learned):
 
 
 # ---- time to target ---------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_target_check_is_evaluate_py_measurement_and_vmaps_over_members(learned):
     cfg, ts, env = learned["adv-sac"]
     cfg = dataclasses.replace(cfg, target_alpha=0.5)
@@ -344,6 +352,7 @@ def test_population_time_to_target_is_when_the_last_member_got_there():
     assert train_cli.run_summary(rows[:2], [(0.6, 0), (0.6, 1)], 2, 50, 5.0, 8)["time_to_target_s"] is None
 
 
+@pytest.mark.slow
 def test_one_exploiter_serves_several_protagonists_with_one_compile(learned):
     from advjax.exploit import ExploitBudget, Exploiter, exploitability
 
@@ -406,7 +415,9 @@ def test_cli_warp_backend_refused_without_a_gpu_and_sized_for_every_env(capsys, 
         asked.append((task, impl, per_env, batch))
         raise train_cli.UsageError("stop")
 
-    monkeypatch.setattr(train_cli, "env_backend", record)
+    from advjax import host
+
+    monkeypatch.setattr(host, "env_backend", record)  # the host loop's (train.py re-exports it)
     base = ["--impl", "warp", "--warp-contacts-per-env", "7", "--num-envs", "8"]
     assert "stop" in _error(capsys, [*base, "--out", str(tmp_path / "a")], 2)
     assert "stop" in _error(capsys, [*base, "--eval-episodes", "20", "--seeds", "3", "--out", str(tmp_path / "b")], 2)
@@ -418,7 +429,7 @@ def test_default_preset_is_gpu_where_jax_sees_a_gpu_else_cpu_and_an_explicit_pre
     build = lambda argv: train_cli.build_config(train_cli.parse_args(argv))  # noqa: E731
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     assert build([]) == build(["--preset", "gpu"]) != build(["--preset", "cpu"])
-    assert build(["--preset", "tiny"]).num_envs == train_cli.PRESETS["tiny"]["num_envs"]
+    assert build(["--preset", "tiny"]) == TrainConfig()  # the tiny preset is TrainConfig()
     monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
     assert build([]) == build(["--preset", "cpu"]) != build(["--preset", "gpu"])
     assert train_cli.preset_name(train_cli.parse_args([])) == "cpu"
@@ -514,3 +525,208 @@ def test_unknown_physics_is_a_usage_error_and_help_lists_every_task(tmp_path, ca
         train_cli.parse_args(["--help"])
     out = capsys.readouterr().out
     assert all(name in out for name in envs.task_names())
+
+
+# ---- flags built from the config (advjax.cli) ------------------------------------------------------------------
+def _flags():
+    """{option string: argparse action} of train.py's parser."""
+    return {o: a for a in train_cli.make_parser()._actions for o in a.option_strings}
+
+
+def test_cli_defaults_are_the_configs_and_every_field_has_a_flag_with_its_comment_and_default():
+    from advjax import cli
+    from advjax.config import TINY_AGENT, RunOptions
+
+    assert train_cli.build_config(train_cli.parse_args(["--preset", "tiny"])) == TrainConfig()
+    flags, cfg = _flags(), TrainConfig()
+    # The comments as written in advjax/config.py, the default as TrainConfig() has it.
+    assert flags["--num-envs"].help == "envs stepped together; one rollout is num_envs episodes (default: 16)"
+    assert flags["--hidden"].help == "actor hidden widths (default: 64,64)"
+    assert flags["--target-noise-success"].help.startswith("The bar of time to target")  # its group's comment
+    assert flags["--target-noise-success"].help.endswith("(default: 0.95)")
+    assert flags["--warp-contacts-per-env"].help.endswith("Warp drops contacts past it. (default: 48)")
+    checked = 0
+    for f in dataclasses.fields(TrainConfig):
+        if f.name in ("protagonist", "adversary"):
+            continue
+        h = flags["--" + f.name.replace("_", "-")].help
+        assert cli.field_comments(TrainConfig)[f.name] in h and h.endswith(
+            f"(default: {cli.default_text(getattr(cfg, f.name))})"), (f.name, h)
+        checked += 1
+    for f in dataclasses.fields(SACConfig):
+        if f.name == "objective":
+            assert "--objective" not in flags and "--adversary-objective" in flags  # TrainConfig's field
+            continue
+        name = f.name.replace("_", "-")
+        comment = cli.field_comments(SACConfig)[f.name]
+        h = flags["--" + name].help
+        assert comment in h and h.endswith(f"(default: {cli.default_text(getattr(TINY_AGENT, f.name))})"), h
+        assert comment in flags[f"--adversary-{name}"].help and f"as --{name}" in flags[f"--adversary-{name}"].help
+        checked += 1
+    assert checked == len(dataclasses.fields(TrainConfig)) - 2 + len(dataclasses.fields(SACConfig)) - 1
+    opts = RunOptions("d")
+    for f in dataclasses.fields(RunOptions):
+        if f.name in ("run_dir", "resume", "members", "clock_start"):
+            continue
+        name = f.name.replace("_", "-")
+        h = flags["--" + name].help
+        assert h.endswith(f"(default: {cli.default_text(getattr(opts, f.name))})"), (f.name, h)
+    # Every flag defaults to "not given"; the options then are RunOptions' own.
+    _, options = train_cli.run_setup(train_cli.parse_args(["--task", "PointReach", "--out", "/nonexistent/x"]), 1.0)
+    assert options == RunOptions("/nonexistent/x", clock_start=1.0)
+    assert options.target_episodes == 16 and options.warp_contacts_per_env == 48 and options.impl == "jax"
+
+
+def test_cli_flags_override_the_preset_and_the_adversary_flags_override_both_agents():
+    from advjax.config import RunOptions
+
+    argv = ["--preset", "tiny", "--iterations", "9", "--iterations-per-chunk", "3", "--pro-rollouts", "2",
+            "--target-alpha", "0.5", "--target-noise-success", "none", "--warmup-rollouts", "2",
+            "--hidden", "32,16", "--layer-norm", "--grad-clip", "1.5", "--target-entropy", "-2",
+            "--actor-delay", "2", "--temperature-lr", "1e-3",
+            "--adversary-batch-size", "64", "--adversary-lr", "2e-4", "--adversary-actor-lr", "1e-3",
+            "--no-adversary-layer-norm"]
+    cfg = train_cli.build_config(train_cli.parse_args(argv))
+    assert (cfg.iterations, cfg.iterations_per_chunk, cfg.pro_rollouts, cfg.warmup_rollouts) == (9, 3, 2, 2)
+    assert (cfg.target_alpha, cfg.target_noise_success, cfg.target_adversary_success) == (0.5, None, 0.6)
+    pro, adv = cfg.protagonist, cfg.adversary
+    assert (pro.hidden, pro.layer_norm, pro.grad_clip, pro.target_entropy, pro.actor_delay) == ((32, 16), True, 1.5,
+                                                                                                  -2.0, 2)
+    assert (pro.batch_size, pro.actor_lr, pro.critic_lr, pro.temperature_lr) == (256, 3e-4, 3e-4, 1e-3)
+    # The adversary: both agents' flags, then --adversary-lr (actor and critic), then its own --adversary-<field>.
+    assert (adv.hidden, adv.layer_norm, adv.batch_size, adv.temperature_lr) == ((32, 16), False, 64, 1e-3)
+    assert (adv.actor_lr, adv.critic_lr) == (1e-3, 2e-4)
+    # --iterations alone keeps the run whole (chunk size shrunk to a divisor); with an explicit chunk size a
+    # mismatch is the config's error.
+    assert train_cli.build_config(train_cli.parse_args(["--preset", "tiny", "--iterations", "3"])).iterations_per_chunk == 1
+    with pytest.raises(train_cli.UsageError, match="multiple of iterations_per_chunk"):
+        train_cli.build_config(train_cli.parse_args(["--preset", "tiny", "--iterations", "3",
+                                                     "--iterations-per-chunk", "2"]))
+    with pytest.raises(SystemExit):  # not a number: argparse's error
+        train_cli.parse_args(["--hidden", "64,x"])
+    # --alpha is parsed once, at the command line: its first value is the config's, all of them the population.
+    args = train_cli.parse_args(["--preset", "tiny", "--task", "PointReach", "--alpha", "0.2,0.4", "--seeds", "2",
+                                 "--out", "/nonexistent/p", "--no-save-buffer", "--time-limit", "60",
+                                 "--target-episodes", "4", "--quiet", "--max-chunks", "1"])
+    assert args.alpha == (0.2, 0.4)
+    cfg, options = train_cli.run_setup(args, 5.0)
+    assert cfg.alpha == 0.2 and options == RunOptions(
+        "/nonexistent/p", save_buffer=False, max_chunks=1, quiet=True, time_limit=60.0, target_episodes=4,
+        members=((0.2, 0), (0.2, 1), (0.4, 0), (0.4, 1)), clock_start=5.0)
+    assert train_cli.run_setup(train_cli.parse_args(["--preset", "tiny"]), 0.0)[1].run_dir == os.path.join(
+        "runs", "DClawTurnFixed-adv-sac-tiny-s0")
+
+
+def test_cli_resume_takes_the_checkpoints_config_and_refuses_every_config_flag_but_iterations(tmp_path):
+    d = str(tmp_path / "run")
+    saved = train_cli.build_config(train_cli.parse_args(["--preset", "tiny", "--task", "PointReach"]))
+    checkpoint.write_config(d, saved, {"save_buffer": False, "impl": "jax"})
+
+    def resume(*flags):
+        return train_cli.run_setup(train_cli.parse_args(["--resume", d, *flags]), 0.0)
+
+    cfg, options = resume("--iterations", "12", "--quiet", "--max-chunks", "1", "--impl", "jax",
+                          "--target-episodes", "2", "--out", "elsewhere", "--save-buffer")
+    assert cfg == dataclasses.replace(saved, iterations=12)
+    assert (options.run_dir, options.resume, options.save_buffer, options.quiet, options.max_chunks) == (
+        d, True, False, True, 1)
+    assert options.target_episodes == 2 and options.members is None
+    # A flag equal to the checkpoint's value asks for nothing new (an agent's flag: with the agent's other fields
+    # from the preset, as ever).
+    assert resume("--preset", "tiny", "--num-envs", str(saved.num_envs), "--hidden", "64,64")[0] == saved
+    for flags, field in ((["--target-alpha", "0.5"], "target_alpha"), (["--iterations-per-chunk", "1"],
+                         "iterations_per_chunk"), (["--seed", "3"], "seed"), (["--alpha", "0.1"], "alpha"),
+                         (["--batch-size", "128"], "protagonist"), (["--adversary-batch-size", "128"], "adversary"),
+                         (["--adversary-lr", "1e-3"], "adversary"), (["--no-layer-norm", "--gamma", "0.9"],
+                                                                    "protagonist")):
+        with pytest.raises(train_cli.UsageError, match=f"made with {field}="):
+            resume(*flags)
+    with pytest.raises(train_cli.UsageError, match="multiple of 2"):
+        resume("--iterations", "7")
+    with pytest.raises(train_cli.UsageError, match="cannot become a population"):
+        resume("--seeds", "2")
+
+
+def test_field_comments_and_flag_types_of_any_dataclass():
+    import argparse
+
+    from advjax import cli
+
+    @dataclasses.dataclass(frozen=True)
+    class Options:
+        """Not a field: the docstring."""
+
+        width: int = 3  # how wide
+        # The lines above a field,
+        # joined.
+        ratio: float | None = 0.5  # and its own comment after them
+        shared: bool = False
+        widths: tuple[int, ...] = (1, 2)
+
+        name: str = "x"
+        count: int | None = None  # a count
+
+        def method(self):
+            inner: int = 1  # not a field
+            return inner
+
+    assert cli.field_comments(Options) == {
+        "width": "how wide", "ratio": "The lines above a field, joined. and its own comment after them",
+        "shared": "The lines above a field, joined.", "widths": "The lines above a field, joined.",
+        "count": "a count"}
+    p = argparse.ArgumentParser()
+    assert cli.add_flags(p, Options, prefix="opt-", skip=("name",)) == {
+        "width": "opt_width", "ratio": "opt_ratio", "shared": "opt_shared", "widths": "opt_widths",
+        "count": "opt_count"}
+    args = p.parse_args(["--opt-ratio", "None", "--opt-shared", "--opt-widths", "4,5,6", "--opt-count", "7"])
+    assert cli.given(args, Options, prefix="opt-", skip=("name",)) == {
+        "ratio": None, "shared": True, "widths": (4, 5, 6), "count": 7}
+    assert args.opt_width is None and cli.given(p.parse_args([]), Options, prefix="opt-", skip=("name",)) == {}
+    assert cli.given(p.parse_args(["--no-opt-shared"]), Options, prefix="opt-", skip=("name",)) == {"shared": False}
+    helps = {a.dest: a.help for a in p._actions}
+    assert helps["opt_width"] == "how wide (default: 3)" and helps["opt_count"] == "a count (default: none)"
+    assert helps["opt_shared"].endswith("(default: off)") and helps["opt_widths"].endswith("(default: 1,2)")
+
+
+def test_exploit_config_trains_adversary_phases_only_and_the_table_shows_both_adversaries():
+    """The fresh adversaries' config and the exploitability table, without training them."""
+    from advjax.exploit import ExploitBudget, exploit_config, format_exploit_table
+
+    cfg = point_config(schedule="simultaneous", warmup_rollouts=3, n_step=3)
+    budget = ExploitBudget(iterations=3, num_envs=4, updates_per_rollout=5, batch_size=7, hidden=(8, 8))
+    ex = exploit_config(cfg, budget, episode_length=10)
+    assert (ex.algo, ex.schedule, ex.pro_rollouts, ex.adv_rollouts, ex.warmup_rollouts, ex.n_step) == (
+        "adv-sac", "alternating", 0, 1, 0, 1)
+    assert (ex.iterations, ex.iterations_per_chunk, ex.num_envs, ex.updates_per_rollout) == (3, 3, 4, 5)
+    assert ex.buffer_capacity == 3 * 4 * 10 and ex.protagonist.batch_size == 120  # capped by the capacity
+    assert ex.adversary.hidden == ex.adversary.critic_hidden == (8, 8) and ex.adversary.batch_size == 7
+    assert ex.adversary.actor_lr == cfg.adversary.actor_lr and ex.alpha == cfg.alpha
+    big = exploit_config(cfg, dataclasses.replace(budget, buffer_capacity=1000), episode_length=10)
+    assert big.buffer_capacity == 1000 and big.protagonist.batch_size == cfg.protagonist.batch_size
+    with pytest.raises(ValueError, match="exploit num_envs must be >= 1"):
+        ExploitBudget(num_envs=0)
+    s = lambda m, sd, lo, hi: {"mean": m, "std": sd, "min": lo, "max": hi}  # noqa: E731
+    res = {"per_alpha": [{"alpha": 0.5, "success_once": s(0.25, 0.1, 0.1, 0.4),
+                          "greedy_success_once": s(0.5, 0.0, 0.5, 0.5), "seeds": [0, 1], "random_success_once": 0.9}]}
+    table = format_exploit_table(res, "adv-sac").splitlines()
+    assert len(table) == 3 and table[0].startswith("| adv-sac: success vs fresh adversary")
+    assert table[2] == "| alpha=0.5 | 25% +- 10 [10, 40] | 50% +- 0 [50, 50] | 2 | 90% |"
+
+
+def test_checkpoint_from_before_the_temperature_rename_restores_exactly(tmp_path):
+    """A checkpoint whose agents call the temperature's fields log_alpha / alpha_opt_state (the names before
+    they were named for the temperature) restores into today's TrainState with the same values."""
+    cfg = point_config(iterations=2)
+    trainer = make_trainer(envs.make("PointReach"), cfg)
+    ts = jax.jit(trainer.init)(jax.random.key(4))
+    ts = ts.replace(pro=ts.pro.replace(log_temperature=jnp.float32(-1.25)))
+    store = checkpoint.Checkpoints(str(tmp_path))
+    old_tree = checkpoint._renamed(checkpoint._to_tree(ts, True), checkpoint.OLD_AGENT_NAMES)
+    assert "log_alpha" in old_tree["pro"] and "log_temperature" not in old_tree["pro"]
+    store.manager.save(1, args=checkpoint.ocp.args.StandardSave(old_tree))
+    store.manager.wait_until_finished()
+    restored = store.restore(jax.jit(trainer.init)(jax.random.key(5)))
+    assert float(restored.pro.log_temperature) == -1.25
+    for a, b in zip(jax.tree.leaves(restored.pro), jax.tree.leaves(ts.pro)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(jax.random.key_data(restored.key), jax.random.key_data(ts.key))

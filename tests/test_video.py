@@ -12,8 +12,9 @@ from PIL import Image, ImageSequence
 
 import envs
 from advjax import video
-from advjax.sac import SACConfig
-from advjax.training import TrainConfig, make_trainer
+from advjax.config import SACConfig
+from advjax.config import TrainConfig
+from advjax.training import make_trainer
 
 TINY_SAC = SACConfig(hidden=(16, 16), critic_hidden=(16, 16), batch_size=16)
 T = 5  # DClaw episode length in these tests
@@ -58,6 +59,7 @@ def dclaw():
     return env, cfg, tr, params, traj
 
 
+@pytest.mark.slow
 def test_record_shapes_and_capture_matches_stepping_by_hand(dclaw):
     env, cfg, tr, params, traj = dclaw
     assert set(traj) >= {"qpos", "return", "success_once"} and "mocap_pos" not in traj  # DClaw has no mocap
@@ -83,6 +85,7 @@ def test_record_shapes_and_capture_matches_stepping_by_hand(dclaw):
     assert np.abs(traj["qpos"][0, -1] - traj["qpos"][0, 0]).max() > 1e-3  # the claw moved
 
 
+@pytest.mark.slow
 def test_render_frames_follow_the_state(dclaw):
     env, _, _, _, traj = dclaw
     ep = video.episode(traj, 0)
@@ -107,6 +110,7 @@ def test_render_frames_follow_the_state(dclaw):
         video.render(env.mj_model, {"qpos": traj["qpos"]}, W, H)  # [episodes, T+1, nq]
 
 
+@pytest.mark.slow
 def test_gif_reopens_with_every_frame(dclaw, tmp_path):
     env, _, _, _, traj = dclaw
     frames = video.render(env.mj_model, video.episode(traj, 0), width=W, height=H)
@@ -122,6 +126,7 @@ def test_gif_reopens_with_every_frame(dclaw, tmp_path):
         video.write_video(frames, str(tmp_path / "ep.avi"))
 
 
+@pytest.mark.slow
 def test_mp4_without_ffmpeg_is_a_clear_error(dclaw, tmp_path, monkeypatch):
     env, cfg, _, params, _ = dclaw
     monkeypatch.setattr(video.shutil, "which", lambda name: None)
@@ -162,6 +167,7 @@ def test_mp4_with_ffmpeg(tmp_path):
     assert os.path.getsize(path) > 0
 
 
+@pytest.mark.slow
 def test_condition_videos_names_and_contents(dclaw, tmp_path):
     env, cfg, _, params, traj = dclaw
     paths = video.write_condition_videos(str(tmp_path), env, cfg, *params, [("zero", 0.0), ("zero", 0.8)],
@@ -177,6 +183,7 @@ def test_condition_videos_names_and_contents(dclaw, tmp_path):
 
 
 # ---- DoubleArmPick: mocap and goal capture, goal marker ------------------------------------------------------
+@pytest.mark.slow
 def test_double_arm_capture_has_mocap_and_goal_and_draws_the_goal():
     env = envs.make("DoubleArmPick", episode_length=3)
     capture = video.capture_fn(env)
@@ -218,3 +225,24 @@ def test_egl_is_used_even_when_mujoco_was_imported_first():
                          timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "ok mujoco.egl" in out.stdout
+
+
+def test_render_caption_and_gif_of_hand_made_dclaw_states(tmp_path):
+    """Rendering in-process from states written by hand (no MJX rollout): a state renders the same every
+    time and a turned valve does not, the caption blackens the top band, and the GIF keeps every frame."""
+    from envs.dclaw import RESET_POSE
+
+    env = envs.make("DClawTurnFixed")
+    qpos = np.tile(env.mj_model.qpos0, (3, 1))
+    qpos[:, env.claw_qpos] = RESET_POSE
+    qpos[1, env.valve_qpos] += np.pi / 3  # the valve alone turned
+    qpos[2, env.claw_qpos[0]] += 0.4  # a finger joint moved
+    frames = video.render(env.mj_model, {"qpos": qpos}, W, H)
+    assert frames.shape == (3, H, W, 3) and frames.dtype == np.uint8 and frames.std() > 10
+    np.testing.assert_array_equal(video.render(env.mj_model, {"qpos": qpos[:1]}, W, H)[0], frames[0])
+    assert all(np.abs(frames[i].astype(int) - frames[0]).sum() > 0 for i in (1, 2))
+    captioned = video.caption(frames, "zero")
+    assert captioned[:, :12].mean() < frames[:, :12].mean() and np.array_equal(captioned[:, 20:], frames[:, 20:])
+    path = video.write_video(captioned, str(tmp_path / "states.gif"), fps=5)
+    with Image.open(path) as im:
+        assert im.n_frames == 3 and im.size == (W, H) and im.info["duration"] == 200

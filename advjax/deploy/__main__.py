@@ -10,7 +10,7 @@ import sys
 import time
 
 EXIT_ERROR, EXIT_USAGE, EXIT_SAFETY, EXIT_INTERRUPT = 1, 2, 3, 130
-DISTURBANCES = ("none", "random", "adversary")  # advjax.deploy.task.DISTURBANCES, kept import-free here
+DISTURBANCES = ("zero", "random", "adversary")  # advjax.types.SOURCES, kept import-free here
 
 
 class _Parser(argparse.ArgumentParser):
@@ -29,8 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
         "and per-step logs."))
     p.add_argument("--policy", required=True, metavar="PATH", help="exported protagonist (policy_protagonist.npz)")
     p.add_argument("--adversary", default=None, metavar="PATH", help="exported adversary, for --disturb adversary")
-    p.add_argument("--disturb", default="none", metavar="{none,random,adversary}",
-                   help="adversary action source: none, random U(-1,1)^9 or the learned adversary (default none)")
+    p.add_argument("--disturb", default="zero", metavar="{zero,random,adversary}",
+                   help="adversary action source: zero (no disturbance), random U(-1,1)^9 or the learned adversary "
+                        "(default zero)")
     p.add_argument("--alpha", type=float, default=None, metavar="A",
                    help="disturbance amplitude: executed = clip(a_pro + A * a_adv, -1, 1) (default: the "
                         "policy's training alpha when a disturbance is on, else 0)")
@@ -145,9 +146,8 @@ def main(argv=None, operator=None) -> int:
 def _run(args, policy, adversary, operator) -> int:
     import numpy as np
 
-    from advjax.deploy import plot, task
+    from advjax.deploy import task
     from advjax.deploy.bus import BusError, DClawBus
-    from advjax.deploy.clock import RealClock, VirtualClock
     from advjax.deploy.reset import ResetConfig, ResetFailed
     from advjax.deploy.runner import Deployment, JsonlLog, summarize
     from advjax.deploy.safety import SafetyLimits
@@ -156,23 +156,11 @@ def _run(args, policy, adversary, operator) -> int:
     say = lambda msg: print(msg, flush=True)  # noqa: E731
     alpha = args.alpha
     if alpha is None:
-        alpha = float(policy.meta.get("alpha", 0.0)) if args.disturb != "none" else 0.0
+        alpha = float(policy.meta.get("alpha", 0.0)) if args.disturb != "zero" else 0.0
     log_dir = args.log_dir or os.path.join("deploy_logs", time.strftime("%Y%m%d-%H%M%S"))
     rng = np.random.default_rng(args.seed)
     disturbance = task.Disturbance(args.disturb, alpha, adversary, rng, args.adversary_deterministic)
-    if args.sim:
-        from advjax.deploy.sim_bus import SimDClaw, SimOptions, SimPortHandler
-
-        clock = VirtualClock()
-        sim = SimDClaw(clock, SimOptions(write_latency=args.sim_latency, read_latency=args.sim_stale,
-                                         position_noise=args.sim_noise, valve_start=args.sim_valve_start,
-                                         seed=args.seed))
-        port = SimPortHandler(sim, "sim")
-    else:
-        from dynamixel_sdk import PortHandler
-
-        clock = RealClock()
-        port = PortHandler(args.port)
+    clock, port = _port(args)
     bus = DClawBus(port, baud=args.baud, clock=clock)
     log = JsonlLog(log_dir)
     deployment = Deployment(bus, clock, policy, disturbance,
@@ -202,9 +190,38 @@ def _run(args, policy, adversary, operator) -> int:
                "alpha": alpha, "bus": summarize(results),
                "sim": {"latency": args.sim_latency, "stale": args.sim_stale, "noise": args.sim_noise}
                if args.sim else None}
+    _report(args, policy, adversary, alpha, results, summary, log_dir, say)
+    return code
+
+
+def _port(args):
+    """(clock, port handler): the simulated bus on a virtual clock with --sim, else the serial port."""
+    if args.sim:
+        from advjax.deploy.clock import VirtualClock
+        from advjax.deploy.sim_bus import SimDClaw, SimOptions, SimPortHandler
+
+        clock = VirtualClock()
+        sim = SimDClaw(clock, SimOptions(write_latency=args.sim_latency, read_latency=args.sim_stale,
+                                         position_noise=args.sim_noise, valve_start=args.sim_valve_start,
+                                         seed=args.seed))
+        return clock, SimPortHandler(sim, "sim")
+    from dynamixel_sdk import PortHandler
+
+    from advjax.deploy.clock import RealClock
+
+    return RealClock(), PortHandler(args.port)
+
+
+def _report(args, policy, adversary, alpha: float, results: list, summary: dict, log_dir: str, say) -> None:
+    """Adds the MJX comparison to `summary` (when asked for), prints the successes, writes the valve traces
+    (CSV and plot) and summary.json."""
+    import numpy as np
+
+    from advjax.deploy import plot, task
+
     traces = {f"bus {r.episode}": r.valve for r in results}
     if results and (args.mjx == "on" or (args.mjx == "auto" and args.sim)):
-        from advjax.deploy.compare import mjx_success
+        from advjax.sim2sim import mjx_success
 
         physics = args.mjx_physics or policy.meta.get("physics", "fast")
         rng_mjx = np.random.default_rng(args.seed)
@@ -225,7 +242,6 @@ def _run(args, policy, adversary, operator) -> int:
         say(f"plot: {png}" if png else "plot skipped: matplotlib is not installed (data in valve_angle.csv)")
     with open(os.path.join(log_dir, "summary.json"), "w") as f:
         json.dump(summary, f, indent=2)
-    return code
 
 
 if __name__ == "__main__":

@@ -1,0 +1,374 @@
+"""The host side of a training run: `train(cfg, opts)` builds the env and the compiled programs, then loops
+over training chunks (metrics.jsonl, TensorBoard, progress lines, NaN checks, the time to target,
+checkpoints, policy exports, the time limit); `run(cfg, opts)` adds summary.json, the evaluation after
+training and the final line. train.py parses the flags into a TrainConfig and RunOptions and calls `run`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import importlib.util
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.experimental import multihost_utils
+from tensorboardX import SummaryWriter
+
+import envs
+from advjax import checkpoint, training
+from advjax.cli import UsageError
+from advjax.config import RunOptions, TrainConfig, budget
+from advjax.evaluation import evaluate_run_state, format_table, make_target_check, target_met
+from advjax.host_format import final_line, format_check_line, format_line, format_population_line, seconds_or_never
+from advjax.population import make_population, member, member_keys, member_name
+from advjax.sharding import make_mesh, shard_train_state
+
+
+def first(x) -> int:
+    """A counter of a run (iteration, env steps) as an int: the first member's, equal over a population."""
+    return int(np.asarray(x).reshape(-1)[0])
+
+
+# ---- NaN checks ---------------------------------------------------------------------------------------------
+@functools.cache
+def _finite_check(population: bool):
+    """The jitted check behind parameters_finite (built once per kind of run, compiled once per shape)."""
+    def agent_ok(state):
+        leaves = jax.tree.leaves((state.actor_params, state.critic_params, state.log_temperature))
+        per_leaf = [jnp.isfinite(x.reshape(x.shape[0] if population else 1, -1)).all(axis=1) for x in leaves]
+        return jnp.stack(per_leaf).all(axis=0)
+
+    return jax.jit(lambda pro, adv: jnp.stack([agent_ok(pro), agent_ok(adv)], axis=1))
+
+
+def parameters_finite(ts, population: bool):
+    """Whether each agent's learned parameters are all finite, in one device call: bools [members, 2]
+    (protagonist, adversary), one row for a lone run (a population's leaves have a leading member axis)."""
+    return jax.device_get(_finite_check(population)(ts.pro, ts.adv))
+
+
+def first_non_finite(metrics, params_ok):
+    """(agent, what, iteration index) for the first NaN/inf in one agent pair's losses, or in its parameters
+    (params_ok: that pair's row of parameters_finite; index -1), or None."""
+    for name, values in metrics.items():
+        bad = ~np.isfinite(np.asarray(values))
+        if bad.any():
+            agent = "protagonist" if name.startswith("pro/") else "adversary"
+            return agent, name.split("/", 1)[-1], int(np.argmax(bad))
+    for agent, ok in zip(("protagonist", "adversary"), params_ok):
+        if not ok:
+            return agent, "parameters", -1
+    return None
+
+
+def check_finite(ts, per_member: list, members, run_dir: str) -> None:
+    """Raises FloatingPointError naming the agent (and member) and iteration of the first non-finite loss or
+    parameter of a chunk (`per_member`: its metrics, one dict per member)."""
+    params_ok = parameters_finite(ts, population=bool(members))
+    for i, m in enumerate(per_member):
+        bad = first_non_finite(m, params_ok[i])
+        if bad:
+            agent, what, j = bad
+            it = int(m["iteration"][max(j, 0)])
+            who = f" (population member {member_name(*members[i])})" if members else ""
+            raise FloatingPointError(
+                f"non-finite {what} of the {agent}{who} at iteration {it}; stopped without saving, the "
+                f"last good checkpoint in {run_dir}/checkpoints is intact (lower the learning rates or "
+                f"enable --n-step/LayerNorm and resume)"
+            )
+
+
+# ---- devices and the physics backend -------------------------------------------------------------------------
+def make_device_mesh(devices=None):
+    """A data mesh over the first `devices` devices (default all), or None for a single device."""
+    available = jax.devices()
+    n = len(available) if devices is None else devices
+    if not 1 <= n <= len(available):
+        raise UsageError(f"--devices must be between 1 and {len(available)} (the devices JAX sees), got {n}")
+    return make_mesh(available[:n]) if n > 1 else None
+
+
+def env_backend(task: str, impl: str, contacts_per_env: int, batch: int) -> dict:
+    """The env options that select MJX's backend: {} for the JAX backend, else impl="warp" with a contact
+    capacity of `contacts_per_env` for each of the `batch` envs stepped together (Warp's default capacity is
+    one env's worth for the whole batch, and what overflows it is dropped)."""
+    if impl == "jax":
+        return {}
+    if task == "PointReach":
+        raise UsageError("--impl warp needs an MJX task; PointReach is not simulated by MuJoCo, use --impl jax")
+    if jax.default_backend() != "gpu" or importlib.util.find_spec("mujoco_warp") is None:
+        missing = "CUDA GPU" if jax.default_backend() != "gpu" else "mujoco-warp package"
+        raise UsageError(f"--impl warp needs a CUDA GPU with mujoco-warp and warp-lang installed, and this "
+                         f"machine has no {missing}; use --impl jax")
+    if contacts_per_env < 1:
+        raise UsageError(f"--warp-contacts-per-env must be >= 1, got {contacts_per_env}")
+    return {"impl": "warp", "warp_naconmax": contacts_per_env * batch}
+
+
+# ---- time to target ---------------------------------------------------------------------------------------------
+class TargetWatch:
+    """Time to target: after every chunk, one jitted evaluation of every protagonist (`episodes` per
+    condition, advjax.evaluation.make_target_check), and for each member the first time it reached the
+    config's bar, in seconds since `clock_start` (a time.perf_counter() value)."""
+
+    def __init__(self, env, cfg, episodes: int, n_members: int, population: bool, clock_start: float):
+        self.cfg, self.episodes, self.clock_start = cfg, episodes, clock_start
+        self.check = make_target_check(env, cfg, episodes, population)
+        self.times = [None] * n_members
+
+    def __call__(self, ts) -> list:
+        """Each member's metrics-row fields: check/<condition> success rates and time_to_target_s (None
+        until reached)."""
+        rates = jax.device_get(self.check(ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats))
+        now = time.perf_counter() - self.clock_start
+        met = np.atleast_1d(target_met(self.cfg, rates))
+        self.times = [now if t is None and m else t for t, m in zip(self.times, met)]
+        rows = [{f"check/{k}": float(np.atleast_1d(v)[i]) for k, v in rates.items()} for i in range(len(met))]
+        return [{**row, "time_to_target_s": t} for row, t in zip(rows, self.times)]
+
+    @property
+    def all_reached(self) -> bool:
+        return all(t is not None for t in self.times)
+
+
+# ---- setting a run up ---------------------------------------------------------------------------------------------
+def make_env(cfg: TrainConfig, opts: RunOptions, log):
+    """The task's env under opts.impl; usage errors for options that do not fit."""
+    if opts.stop_at_target and opts.target_episodes < 1:
+        raise UsageError("--stop-at-target needs the target check; give --target-episodes >= 1")
+    if opts.target_episodes < 0:
+        raise UsageError(f"--target-episodes must be >= 0, got {opts.target_episodes}")
+    env_kwargs = {"physics": cfg.physics} if cfg.task != "PointReach" else {}
+    batch = max(cfg.num_envs, opts.eval_episodes, opts.target_episodes) * (len(opts.members) if opts.members else 1)
+    env_kwargs.update(env_backend(cfg.task, opts.impl, opts.warp_contacts_per_env, batch))
+    try:
+        env = envs.make(cfg.task, **env_kwargs)
+    except ValueError as e:  # e.g. an unknown --physics profile: a usage error like every other bad flag
+        raise UsageError(str(e)) from None
+    if opts.impl != "jax":
+        log(f"MJX backend {opts.impl}, contact capacity {env_kwargs['warp_naconmax']:,} "
+            f"({opts.warp_contacts_per_env} x {batch} envs)")
+    return env
+
+
+def make_programs(env, cfg: TrainConfig, opts: RunOptions, log):
+    """(trainer, mesh, (init, warmup, train_chunk)): a population's vmapped programs where opts.members."""
+    members = opts.members
+    if members and (opts.devices or 1) > 1:
+        raise UsageError("population training runs on one device; pass --devices 1")
+    mesh = make_device_mesh(1 if members else opts.devices)  # None on one device: the single-device program
+    try:
+        trainer = training.make_trainer(env, cfg) if mesh is None else training.make_trainer(env, cfg, mesh=mesh)
+    except ValueError as e:  # a config that does not fit the task (or the devices)
+        raise UsageError(f"{e}; change it or pick another --devices" if mesh is not None else str(e)) from None
+    if mesh is not None:
+        log(f"data-parallel over {mesh.devices.size} devices ({jax.process_count()} process(es))")
+    if not members:
+        return trainer, mesh, (trainer.init, trainer.warmup, trainer.train_chunk)
+    pop = make_population(trainer)
+    alphas = np.asarray([cfg.training_alpha(a) for a, _ in members], np.float32)
+    keys = member_keys([s for _, s in members])
+    return trainer, mesh, ((lambda _: pop.init(keys, alphas)), pop.warmup, pop.train_chunk)
+
+
+def start(env, cfg: TrainConfig, opts: RunOptions, ckpts, mesh, primary: bool, init, warmup, log):
+    """The initial TrainState: restored from the latest checkpoint on resume, else freshly initialised and
+    warmed up (config.json written first)."""
+    members, run_dir = opts.members, opts.run_dir
+    ts = jax.jit(init)(jax.random.key(cfg.seed))  # with a mesh, already laid out over it
+    if opts.resume:
+        ts = shard_train_state(ckpts.restore(ts), mesh)
+        log(f"resumed {run_dir} at iteration {first(ts.iteration)} ({first(ts.env_steps)} env steps)")
+        return ts
+    if primary:
+        options = {"save_buffer": opts.save_buffer, "impl": opts.impl}
+        if members:
+            options["population"] = {"alphas": [a for a, _ in members], "seeds": [s for _, s in members]}
+        checkpoint.write_config(run_dir, cfg, options)
+    b = budget(cfg, env.episode_length)
+    how = f"alpha={cfg.alpha}" if cfg.disturbance_mode == "internal" else "external, alpha 1 in training"
+    if members:
+        how = f"population of {len(members)} (alpha, seed): {', '.join(member_name(*m) for m in members)}"
+    log(f"{cfg.task} {cfg.algo} {how}, {cfg.schedule}: {cfg.iterations} iterations, {b['pro_env_steps']:,} "
+        f"protagonist and {b['adv_env_steps']:,} adversary env steps, {b['pro_updates']:,}+"
+        f"{b['adv_updates']:,} updates{' per member' if members else ''}, into {run_dir}")
+    t0 = time.perf_counter()
+    ts = jax.block_until_ready(jax.jit(warmup, donate_argnums=0)(ts))
+    log(f"warmup: {first(ts.env_steps):,} random env steps{' per member' if members else ''} in "
+        f"{time.perf_counter() - t0:.1f} s (with compile)")
+    return ts
+
+
+# ---- the chunk loop ---------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class _Loop:
+    """What the chunk loop writes to: the run's metrics rows, metrics.jsonl, TensorBoard and the log."""
+
+    cfg: TrainConfig
+    opts: RunOptions
+    env: object
+    log: object
+    primary: bool
+    jsonl: object
+    writer: object
+    history: list = dataclasses.field(default_factory=list)
+
+    def record(self, metrics, per_member: list, checked: list, secs: float, rate: float) -> None:
+        """One chunk's rows (the check's fields on its last), written and, unless quiet, printed."""
+        members, quiet = self.opts.members, self.opts.quiet
+        last = self.cfg.iterations_per_chunk - 1
+        for j in range(self.cfg.iterations_per_chunk):
+            for i, m in enumerate(per_member):
+                row = {k: float(np.asarray(v)[j]) for k, v in m.items()}
+                row.update(chunk_seconds=secs, steps_per_s=rate, **(checked[i] if j == last else {}))
+                prefix = ""
+                if members:
+                    row.update(member=i, alpha=members[i][0], seed=members[i][1])
+                    prefix = f"{member_name(*members[i])}/"
+                self.history.append(row)
+                self.jsonl.write(json.dumps(row) + "\n")
+                for k, v in row.items() if self.primary else ():
+                    if v is not None:
+                        self.writer.add_scalar(prefix + k, v, int(row["env_steps"]))
+                if not quiet and not members:
+                    self.log(format_line(row, rate, self.env.episode_length))
+            if not quiet and members:
+                self.log(format_population_line({k: np.asarray(v)[:, j] for k, v in metrics.items()}, rate))
+        self.jsonl.flush()
+
+
+def run_chunks(loop: _Loop, ts, chunk, ckpts, watch, started: float):
+    """Trains chunk after chunk until the run's last iteration, opts.max_chunks, opts.time_limit (seconds
+    since `started`) or (with opts.stop_at_target) the target; checkpoints and exports after each. Returns the
+    last TrainState."""
+    cfg, opts, log = loop.cfg, loop.opts, loop.log
+    members, run_dir = opts.members, opts.run_dir
+    n_members = len(members) if members else 1
+    ran = 0
+    for _ in range(first(ts.iteration) // cfg.iterations_per_chunk, cfg.iterations // cfg.iterations_per_chunk):
+        if opts.max_chunks is not None and ran >= opts.max_chunks:
+            break
+        if opts.time_limit is not None and time.perf_counter() - started > opts.time_limit:
+            log(f"time limit reached after iteration {first(ts.iteration)}; continue with --resume {run_dir}")
+            break
+        steps_before, t0 = first(ts.env_steps), time.perf_counter()
+        ts, metrics = chunk(ts)
+        metrics = jax.device_get(metrics)
+        secs = time.perf_counter() - t0
+        rate = (first(ts.env_steps) - steps_before) * n_members / secs
+        per_member = [metrics] if not members else [jax.tree.map(lambda x: x[i], metrics) for i in range(n_members)]
+        check_finite(ts, per_member, members, run_dir)
+        checked = watch(ts) if watch else [{}] * n_members
+        loop.record(metrics, per_member, checked, secs, rate)
+        if watch and not opts.quiet:
+            log(format_check_line(checked, opts.target_episodes, cfg.target_alpha))
+        ckpts.save(first(ts.iteration), ts)
+        if loop.primary:
+            export_all(run_dir, ts, cfg, loop.env, members)
+        ran += 1
+        if opts.stop_at_target and watch.all_reached:
+            log(f"target reached after iteration {first(ts.iteration)}; stopped (--stop-at-target)")
+            break
+    return ts
+
+
+def train(cfg: TrainConfig, opts: RunOptions, log=print):
+    """Runs (or, with opts.resume, resumes) training into opts.run_dir; returns (final TrainState, list of
+    per-iteration metrics rows, env, trainer). See RunOptions for devices, impl, members and the target check
+    (whose time counts from opts.clock_start, default this call)."""
+    clock_start = time.perf_counter() if opts.clock_start is None else opts.clock_start
+    env = make_env(cfg, opts, log)
+    trainer, mesh, (init, warmup, train_chunk) = make_programs(env, cfg, opts, log)
+    ckpts = checkpoint.Checkpoints(opts.run_dir, include_buffer=opts.save_buffer)  # saved jointly by every process
+    primary = jax.process_index() == 0  # several hosts: only process 0 writes config, metrics and policies
+    if jax.process_count() > 1:  # every process has checked the run directory before process 0 writes
+        multihost_utils.sync_global_devices("advjax train: run directory checked")
+    ts = start(env, cfg, opts, ckpts, mesh, primary, init, warmup, log)
+    t0 = time.perf_counter()
+    chunk = jax.jit(train_chunk, donate_argnums=0).lower(ts).compile()
+    log(f"compiled the training chunk in {time.perf_counter() - t0:.1f} s")
+    started = time.perf_counter()  # the time limit counts from here
+    members = opts.members
+    watch = None
+    if opts.target_episodes:
+        watch = TargetWatch(env, cfg, opts.target_episodes, len(members) if members else 1, bool(members),
+                            clock_start)
+    writer = SummaryWriter(opts.run_dir) if primary else None
+    with open(os.path.join(opts.run_dir, "metrics.jsonl") if primary else os.devnull, "a") as jsonl:
+        loop = _Loop(cfg, opts, env, log, primary, jsonl, writer)
+        ts = run_chunks(loop, ts, chunk, ckpts, watch, started)
+    if primary:
+        writer.close()
+    return ts, loop.history, env, trainer
+
+
+# ---- after training -------------------------------------------------------------------------------------------
+def member_config(cfg, alpha, seed):
+    return dataclasses.replace(cfg, alpha=alpha, seed=seed)
+
+
+def export_all(run_dir, ts, cfg, env, members=None):
+    """The run's policy exports; a population's under run_dir/members/<a..-s..>/ with their own config."""
+    if not members:
+        return checkpoint.export_policies(run_dir, ts, cfg, env)
+    paths = []
+    for i, (alpha, seed) in enumerate(members):
+        d = os.path.join(run_dir, "members", member_name(alpha, seed))
+        os.makedirs(d, exist_ok=True)
+        paths += checkpoint.export_policies(d, member(ts, i, buffer=False), member_config(cfg, alpha, seed), env)
+    return paths
+
+
+def evaluate_after_training(env, trainer, ts, cfg, members, episodes, run_dir):
+    """--eval-episodes: the Table I conditions for every member, printed and written to run_dir/eval.json."""
+    results = []
+    for i, (alpha, seed) in enumerate(members or [(cfg.alpha, cfg.seed)]):
+        member_ts = member(ts, i, buffer=False) if members else ts
+        res = evaluate_run_state(env, member_ts, member_config(cfg, alpha, seed), episodes=episodes)
+        results.append({**res, "seed": seed})
+        if members:
+            print(f"## {member_name(alpha, seed)}")
+        print(format_table(res))
+    with open(os.path.join(run_dir, "eval.json"), "w") as f:
+        json.dump(results if members else results[0], f, indent=1)
+
+
+def run_summary(history, members, iteration, env_steps, seconds, check_episodes) -> dict:
+    """What the run reached (written to summary.json): per member the last target check's rates and the
+    time to target (None if never reached in this invocation); for the run, the time at which every member
+    had reached it."""
+    rows = []
+    for i, (alpha, seed) in enumerate(members):
+        checks = [r for r in history if "time_to_target_s" in r and int(r.get("member", 0)) == i]
+        last = checks[-1] if checks else {}
+        rows.append({"name": member_name(alpha, seed), "alpha": alpha, "seed": seed,
+                     "time_to_target_s": last.get("time_to_target_s"),
+                     **{k.split("/", 1)[1] + "_success": v for k, v in last.items() if k.startswith("check/")}})
+    times = [r["time_to_target_s"] for r in rows]
+    return {"iteration": iteration, "env_steps": env_steps, "seconds": seconds, "check_episodes": check_episodes,
+            "time_to_target_s": max(times) if None not in times else None, "members": rows}
+
+
+def run(cfg: TrainConfig, opts: RunOptions, log=print) -> dict:
+    """train(), then summary.json, the evaluation of opts.eval_episodes, and the final lines; returns the
+    summary."""
+    members = opts.members
+    t0 = time.perf_counter()
+    ts, history, env, trainer = train(cfg, opts, log)
+    summary = run_summary(history, members or [(cfg.alpha, cfg.seed)], first(ts.iteration),
+                          first(ts.env_steps), time.perf_counter() - t0, opts.target_episodes)
+    if jax.process_index() == 0:  # several hosts: process 0 writes, as for metrics
+        with open(os.path.join(opts.run_dir, "summary.json"), "w") as f:
+            json.dump(summary, f, indent=1)
+    if opts.eval_episodes:
+        evaluate_after_training(env, trainer, ts, cfg, members, opts.eval_episodes, opts.run_dir)
+    if members:
+        for m in summary["members"]:
+            print(f"{m['name']}: time to target {seconds_or_never(m['time_to_target_s'])}")
+    print(final_line(summary, cfg, opts.run_dir, population=bool(members)))
+    return summary

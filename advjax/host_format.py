@@ -1,0 +1,83 @@
+"""The lines a training run prints (advjax.host): per iteration, per target check, and the final line."""
+
+from __future__ import annotations
+
+import shlex
+
+import numpy as np
+
+from advjax.evaluation import UNDISTURBED_ALPHA
+
+
+def format_line(m: dict, steps_per_s: float, episode_length: int) -> str:
+    """One iteration of a lone run."""
+    def g(k, fmt="{:.1f}"):
+        return fmt.format(m[k]) if k in m else "-"
+
+    parts = [f"it {int(m['iteration']):4d}", f"env steps {int(m['env_steps']):9d}",
+             f"episodes {int(m['env_steps']) // episode_length:7d}",
+             f"pro return {g('pro/return')}", f"pro success {g('pro/success_once', '{:.2f}')}",
+             f"pro Qloss {g('pro/critic_loss', '{:.3g}')}", f"pro T {g('pro/temperature', '{:.3g}')}"]
+    if "adv/return" in m:
+        parts += [f"adv return {g('adv/return')}", f"adv Qloss {g('adv/critic_loss', '{:.3g}')}"]
+    parts.append(f"{steps_per_s:,.0f} steps/s")
+    return " | ".join(parts)
+
+
+def format_population_line(m: dict, steps_per_s: float) -> str:
+    """One iteration of a population: mean [min, max] over members of the key metrics."""
+    def g(k, fmt="{:.1f}"):
+        if k not in m:
+            return "-"
+        v = np.asarray(m[k])
+        return f"{fmt.format(v.mean())} [{fmt.format(v.min())}, {fmt.format(v.max())}]"
+
+    parts = [f"it {int(np.asarray(m['iteration'])[0]):4d}",
+             f"env steps/member {int(np.asarray(m['env_steps'])[0]):9d}",
+             f"pro return {g('pro/return')}", f"pro success {g('pro/success_once', '{:.2f}')}"]
+    if "adv/return" in m:
+        parts.append(f"adv return {g('adv/return')}")
+    parts.append(f"{steps_per_s:,.0f} steps/s (all members)")
+    return " | ".join(parts)
+
+
+def format_check_line(rows: list, episodes: int, target_alpha: float) -> str:
+    """The target check of one chunk: each condition's success (mean [min, max] over a population's
+    members) and how many members have reached the bar."""
+    names = {"check/undisturbed": "undisturbed", "check/noise": f"noise a{target_alpha:g}",
+             "check/adversary": f"adversary a{target_alpha:g}"}
+    parts = []
+    for key, name in names.items():
+        if key in rows[0]:
+            v = 100 * np.asarray([r[key] for r in rows])
+            parts.append(f"{name} {v.mean():.0f}%" + (f" [{v.min():.0f}, {v.max():.0f}]" if len(rows) > 1 else ""))
+    times = [r["time_to_target_s"] for r in rows]
+    if len(rows) == 1:
+        state = f"target reached at {times[0]:.1f} s" if times[0] is not None else "target not reached"
+    else:
+        state = f"{sum(t is not None for t in times)}/{len(rows)} members at target"
+    return f"check ({episodes} episodes each): " + " | ".join(parts) + f"; {state}"
+
+
+def seconds_or_never(t) -> str:
+    return "not reached" if t is None else f"{t:.1f} s"
+
+
+def final_line(summary: dict, cfg, run_dir: str, population: bool) -> str:
+    """The last line of a run: how far it got, the protagonist's undisturbed success, its time to target,
+    where the run is, and the commands to evaluate and to continue it."""
+    d = shlex.quote(run_dir)
+    parts = [f"trained to iteration {summary['iteration']} ({summary['env_steps']:,} env steps"
+             f"{' per member' if population else ''}) in {summary['seconds']:.1f} s"]
+    rates = [m["undisturbed_success"] for m in summary["members"] if "undisturbed_success" in m]
+    if rates:
+        v = 100 * np.asarray(rates)
+        spread = f" [{v.min():.0f}, {v.max():.0f}] over {len(v)} members" if population else ""
+        parts.append(f"success {v.mean():.0f}%{spread} under uniform noise at alpha {UNDISTURBED_ALPHA:g} "
+                     f"({summary['check_episodes']} episodes)")
+        parts.append(f"time to target{' (every member)' if population else ''} "
+                     f"{seconds_or_never(summary['time_to_target_s'])}")
+    more = "" if summary["iteration"] < cfg.iterations else f" --iterations {2 * cfg.iterations}"
+    parts.append(f"run in {run_dir}; evaluate: python evaluate.py {d} --episodes 100; "
+                 f"continue: python train.py --resume {d}{more}")
+    return "; ".join(parts)

@@ -1,0 +1,275 @@
+"""The reports of evaluate.py, one function per kind, each returning its JSON-able entry: Table I, the alpha
+sweep (Fig. 4), the valve angle against time (Fig. 5), the model-mismatch grid, the two-arm pick (Fig. 6),
+sim-to-sim (advjax's model or ROBEL's in MuJoCo C next to MJX), exploitability, and rollout videos.
+
+A report evaluates one `Pairing`: a protagonist, the adversary that attacks it, and the env, config and
+observation statistics of the two. `Compiled` builds each env, evaluator and exploiter once for all the
+pairings it fits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+import numpy as np
+
+from advjax import sim2sim as sim2sim_lib
+from advjax import video
+from advjax.config import TrainConfig
+from advjax.disturbance import Disturbance
+from advjax.evaluation import evaluate_policies, make_evaluator, make_mismatch_evaluator, mismatch_grid
+from advjax.exploit import ExploitBudget, Exploiter
+from advjax.plots import TWO_ARM_CONDITIONS
+from advjax.policy import load_policy
+from advjax.runs import (Policy, UsageError, evaluation_config, export_path, make_env, pair_stats,
+                         short_name)
+from advjax.types import ObsStats, Source
+
+TWO_ARM_TASK = "DoubleArmPick"  # Fig. 6: the second robot as trained adversary, random robot, locked robot
+TWO_ARM_ALPHA = 1.0
+TWO_ARM_NAMES = dict(TWO_ARM_CONDITIONS)  # source -> condition name, in Fig. 6's order
+SIM2SIM_TASK = "DClawTurnFixed"
+SIM2SIM_METRICS = ("success_once", "success_final", "mean_return")  # per engine, source and alpha
+VIDEO_ALPHA = 0.8  # the videos' disturbance amplitude where none is given (TWO_ARM_ALPHA for the two-arm task)
+
+
+@dataclasses.dataclass(frozen=True)
+class Pairing:
+    """A protagonist, the adversary that attacks it, and what evaluating the two takes."""
+
+    pro: Policy
+    adv: Policy | None  # None: no adversary (the adversary source is then not evaluated)
+    cfg: TrainConfig  # evaluation_config(pro, adv, stats)
+    env: object
+    stats: ObsStats | None  # pair_stats(pro, adv)
+    adversary_deterministic: bool  # asked for, or forced by an adversary export without a log-std head
+    sources: tuple  # the disturbance sources to evaluate, in order
+
+    @property
+    def adv_params(self):
+        """The adversary's actor; without an adversary the protagonist's fills the (unused) slot."""
+        return self.adv.actor_params if self.adv is not None else self.pro.actor_params
+
+    def meta(self) -> dict:
+        """The fields that head each figure entry (sweep, valve angle, mismatch) of this pairing."""
+        return dict(run=self.pro.source, algo=self.cfg.algo, adversary_from=self.adv.source if self.adv else None,
+                    task=self.cfg.task, train_alpha=self.cfg.alpha, env_steps=self.pro.env_steps,
+                    seed=self.pro.seed)
+
+
+class Compiled:
+    """Envs, evaluators and exploiters, each built once and shared by the pairings of one evaluation config
+    (the members of a population): alpha is the evaluator's argument, not part of it."""
+
+    def __init__(self, episodes: int):
+        self.episodes = episodes
+        self._envs, self._evaluators, self._exploiters = {}, {}, {}
+
+    def env(self, task: str, physics: str):
+        if (task, physics) not in self._envs:
+            self._envs[task, physics] = make_env(task, physics)
+        return self._envs[task, physics]
+
+    def evaluator(self, p: Pairing):
+        key = (dataclasses.replace(p.cfg, alpha=0.0), p.adversary_deterministic)
+        if key not in self._evaluators:
+            self._evaluators[key] = make_evaluator(p.env, p.cfg, self.episodes,
+                                                   adversary_deterministic=p.adversary_deterministic)
+        return self._evaluators[key]
+
+    def exploiter(self, p: Pairing, budget: ExploitBudget) -> Exploiter:
+        key = dataclasses.replace(p.cfg, alpha=0.0)  # fresh adversaries sample, whatever the pairing's adversary
+        if key not in self._exploiters:
+            try:
+                self._exploiters[key] = Exploiter(p.env, p.cfg, budget, self.episodes)
+            except ValueError as e:
+                raise UsageError(f"--exploit: {p.pro.source}: {e}") from None
+        return self._exploiters[key]
+
+
+def pair(pro: Policy, adv: Policy | None, sources, deterministic_adversary: bool, compiled: Compiled) -> Pairing:
+    """`pro` against `adv`, under `sources` less the adversary where there is none (with a note on stderr)."""
+    if adv is not None and adv.task != pro.task:
+        raise UsageError(f"the adversary is a {adv.task} policy but {pro.source} is {pro.task}")
+    sources = list(sources)
+    if Source.ADVERSARY in sources and adv is None:
+        print(f"note: {pro.source} has no trained adversary (pass --adversary-from); skipping that source",
+              file=sys.stderr)
+        sources.remove(Source.ADVERSARY)
+    stats = pair_stats(pro, adv)
+    cfg = evaluation_config(pro, adv, stats)
+    env = compiled.env(cfg.task, cfg.physics)
+    adv_det = deterministic_adversary or (adv is not None and not adv.can_sample)
+    if adv is not None and not adv.can_sample and not deterministic_adversary:
+        print(f"note: {adv.source} has no log-std head; its adversary acts deterministically", file=sys.stderr)
+    return Pairing(pro, adv, cfg, env, stats, adv_det, tuple(sources))
+
+
+def _evaluate(ev, p: Pairing, alphas, sources, seed: int, traces: bool = False) -> dict:
+    return evaluate_policies(ev, p.pro.actor_params, p.adv_params, p.stats, alphas, list(sources), seed,
+                             traces=traces)
+
+
+# ---- the reports -------------------------------------------------------------------------------------------
+def table(ev, p: Pairing, alphas, seed: int) -> dict:
+    """Table I: per source and alpha, the means over episodes, with what was evaluated."""
+    res = _evaluate(ev, p, alphas, p.sources, seed)
+    res.update(run=p.pro.source, task=p.cfg.task, algo=p.cfg.algo, train_alpha=p.cfg.alpha,
+               adversary_deterministic=p.adversary_deterministic, adversary_from=p.adv.source if p.adv else None,
+               env_steps=p.pro.env_steps, seed=p.pro.seed)
+    return res
+
+
+def alpha_sweep(ev, p: Pairing, alphas, seed: int) -> dict:
+    """Fig. 4: the disturbed sources (not zero) over the sweep's amplitudes, one vmapped call each."""
+    return {**p.meta(), **_evaluate(ev, p, alphas, [s for s in p.sources if s != Source.ZERO], seed)}
+
+
+def sweep_alphas(sweep_max: float, step: float) -> list:
+    """0, step, 2 step, ... up to sweep_max (rounded to 6 decimals, so that 0.1 steps stay 0.1 apart)."""
+    return [round(i * step, 6) for i in range(int(round(sweep_max / step)) + 1)]
+
+
+def valve_curves(ev, p: Pairing, alpha: float, seed: int) -> dict:
+    """Fig. 5: per source at `alpha`, the valve angle's per-step mean, std, min and max over episodes."""
+    return {**p.meta(), **_evaluate(ev, p, [alpha], p.sources, seed, traces=True)}
+
+
+def mismatch(p: Pairing, episodes: int, alpha: float, source: str, seed: int) -> dict:
+    """The model-mismatch grid: each task parameter scaled, and the first two jointly, under `source` at
+    `alpha`."""
+    if source == Source.ADVERSARY and p.adv is None:
+        raise UsageError(f"--mismatch-source adversary needs an adversary for {p.pro.source}")
+    mev = make_mismatch_evaluator(p.env, p.cfg, episodes, adversary_deterministic=p.adversary_deterministic)
+    return {**p.meta(), **mismatch_grid(mev, p.env, p.pro.actor_params, p.adv_params, p.stats, alpha, source,
+                                        seed=seed)}
+
+
+def two_arm(res: dict, ev, p: Pairing, seed: int) -> dict:
+    """Fig. 6 of a DoubleArmPick pairing: each source at alpha 1, from its Table I `res` where that has alpha
+    1, else evaluated at alpha 1 alone."""
+    return two_arm_entry(res, lambda: _evaluate(ev, p, [TWO_ARM_ALPHA], p.sources, seed))
+
+
+def two_arm_entry(res: dict, at_one) -> dict:
+    """Fig. 6's numbers of one DoubleArmPick policy: each source at alpha 1 (from the table when it has
+    alpha 1, else from `at_one()`, an evaluation at alpha 1 alone)."""
+    src = res if TWO_ARM_ALPHA in res["alphas"] else at_one()
+    i = src["alphas"].index(TWO_ARM_ALPHA)
+    out = {k: res[k] for k in ("run", "task", "algo", "adversary_from", "env_steps")}
+    out.update(alpha=TWO_ARM_ALPHA, episodes=0)
+    for source in TWO_ARM_NAMES:
+        if source in src:
+            out[source] = {k: (v[i] if isinstance(v, list) else v) for k, v in src[source].items()}
+            out["episodes"] = src[source]["episodes"]
+    return out
+
+
+def sim2sim(pro: Policy, adv: Policy | None, sources, alphas, *, episodes: int, physics: str, seed: int,
+            deterministic_adversary: bool) -> dict | None:
+    """The protagonist's export in MuJoCo C (`physics`) and MJX (its training physics), same disturbance and
+    seed, per source and alpha (None without an export). zero does not depend on alpha: run once, repeated."""
+    pro_npz = export_path(pro, "protagonist")
+    if pro_npz is None:
+        print(f"note: {pro.source} has no policy_protagonist.npz export; no sim-to-sim", file=sys.stderr)
+        return None
+    adv_npz = export_path(adv, "adversary") if adv is not None else None
+    out = {"physics": physics, "mjx_physics": pro.physics, "episodes": episodes, "seed": seed, "policy": pro_npz,
+           "adversary_policy": None, "alphas": [float(a) for a in alphas]}
+    for source in sources:
+        if source == Source.ADVERSARY:
+            if adv_npz is None or not adv.can_sample:
+                why = "no policy_adversary.npz export" if adv_npz is None else "its export has no log-std head"
+                print(f"note: sim-to-sim skips the adversary of {pro.source} ({why})", file=sys.stderr)
+                continue
+            if deterministic_adversary:
+                print("note: sim-to-sim samples the adversary (compare has no deterministic mode)", file=sys.stderr)
+            out["adversary_policy"] = adv_npz
+        runs = [sim2sim_lib.compare(pro_npz, source, a, episodes,
+                                    adv_npz if source == Source.ADVERSARY else None, seed=seed, physics=physics,
+                                    mjx_physics=pro.physics)
+                for a in ([0.0] if source == Source.ZERO else alphas)]
+        if source == Source.ZERO:
+            runs = runs * len(alphas)
+        out[source] = {m: {e: [r[m][e] for r in runs] for e in ("mujoco_c", "mjx")} for m in SIM2SIM_METRICS}
+    return out
+
+
+def sim2sim_robel(pro: Policy, adv: Policy | None, res: dict, sources, alphas, *, episodes: int,
+                  mjx_episodes: int, seed: int, deterministic_adversary: bool) -> dict | None:
+    """Each Table I cell (source, alpha) of `res` (`mjx_episodes` episodes each) on ROBEL 0.1.2's own model in
+    MuJoCo C (its meshes, contacts and settings; the env's task logic), next to the cell's MJX evaluation (None
+    without an export). zero (no disturbance, deterministic reset and policy) is one trajectory: run once and
+    repeated."""
+    adv_det = bool(deterministic_adversary)
+    pro_npz, policy, adversary = _sim2sim_policies(pro, adv, adv_det)
+    if policy is None:
+        return None
+    out = {"model": "robel", "episodes": episodes, "mjx_episodes": mjx_episodes, "mjx_physics": pro.physics,
+           "seed": seed, "policy": pro_npz, "adversary_deterministic": adv_det, "alphas": [float(a) for a in alphas]}
+    for source in sources:
+        if source == Source.ADVERSARY and adversary is None:
+            print(f"note: --sim2sim robel skips the adversary of {pro.source} (no usable export)", file=sys.stderr)
+            continue
+        zero = source == Source.ZERO
+        runs = [sim2sim_lib.mujoco_c_episodes(
+            policy, Disturbance(source, a, adversary, np.random.default_rng(seed), deterministic=adv_det),
+            1 if zero else episodes, model="robel") for a in ([0.0] if zero else alphas)]
+        runs = runs * len(alphas) if zero else runs
+        out[source] = {m: {"robel": [r[m] for r in runs],
+                           "mjx": list(res[source][m if m != "mean_return" else "return"])}
+                       for m in SIM2SIM_METRICS}
+    out["mean_abs_diff"] = robel_gap(out)
+    return out
+
+
+def _sim2sim_policies(pro: Policy, adv: Policy | None, adv_det: bool):
+    """The export path of the protagonist and the NumPy policies of protagonist and adversary (None where absent,
+    or where the adversary cannot be sampled and sampling is asked for), with a note when there is no export."""
+    pro_npz = export_path(pro, "protagonist")
+    if pro_npz is None:
+        print(f"note: {pro.source} has no policy_protagonist.npz export; no sim-to-sim", file=sys.stderr)
+        return None, None, None
+    adv_npz = export_path(adv, "adversary") if adv is not None else None
+    if adv_npz is not None and not (adv.can_sample or adv_det):
+        adv_npz = None
+    return pro_npz, load_policy(pro_npz), (load_policy(adv_npz) if adv_npz else None)
+
+
+def robel_gap(entry: dict, metric: str = "success_once") -> float | None:
+    """Mean |ROBEL - MJX| over the disturbed cells (noise and adversary at alpha > 0), in success points."""
+    gaps = [abs(r - m) for source in (Source.RANDOM, Source.ADVERSARY) if source in entry
+            for a, r, m in zip(entry["alphas"], entry[source][metric]["robel"], entry[source][metric]["mjx"])
+            if a > 0]
+    return float(100 * np.mean(gaps)) if gaps else None
+
+
+def exploitability(exploiter: Exploiter, p: Pairing, alphas, n_seeds: int, seed: int) -> dict:
+    """Fresh adversaries, `n_seeds` per alpha, trained from scratch against the frozen protagonist (progress on
+    stdout), and its success under them, evaluated with key `seed`."""
+    return exploiter(p.pro.actor_params, alphas, list(range(n_seeds)), eval_seed=seed, log=print)
+
+
+def videos(p: Pairing, out_dir: str, used: set, *, alpha: float | None, episodes: int, fmt: str, size: tuple,
+           seed: int) -> list:
+    """Rollout videos of the pairing, `episodes` per evaluated source (zero once, at alpha 0; the others at
+    `alpha`, by default VIDEO_ALPHA or TWO_ARM_ALPHA for the two-arm task), labelled <algo>_<run>; a label in
+    `used` (the same run twice) gets a suffix -2, -3, ... Returns the paths written."""
+    pro, cfg = p.pro, p.cfg
+    if getattr(p.env, "mj_model", None) is None:
+        print(f"note: {cfg.task} has no MuJoCo model to render; no video of {pro.source}", file=sys.stderr)
+        return []
+    if alpha is None:
+        alpha = TWO_ARM_ALPHA if cfg.task == TWO_ARM_TASK else VIDEO_ALPHA
+    conditions = ([(Source.ZERO.value, 0.0)] if Source.ZERO in p.sources else []) + [
+        (s, alpha) for s in p.sources if s != Source.ZERO]
+    label = base = f"{cfg.algo}_{short_name(pro.source)}"
+    n = 2
+    while label in used:
+        label, n = f"{base}-{n}", n + 1
+    used.add(label)
+    width, height = size
+    return video.write_condition_videos(out_dir, p.env, cfg, pro.actor_params, p.adv_params, p.stats, conditions,
+                                        episodes=episodes, label=label, seed=seed, fmt=fmt, width=width,
+                                        height=height, adversary_deterministic=p.adversary_deterministic)
