@@ -99,8 +99,8 @@ def env_backend(task: str, impl: str, contacts_per_env: int, batch: int) -> dict
     one env's worth for the whole batch, and what overflows it is dropped)."""
     if impl == "jax":
         return {}
-    if task == "PointReach":
-        raise UsageError("--impl warp needs an MJX task; PointReach is not simulated by MuJoCo, use --impl jax")
+    if not envs.has_physics(task):
+        raise UsageError(f"--impl warp needs an MJX task; {task} is not simulated by MuJoCo, use --impl jax")
     if jax.default_backend() != "gpu" or importlib.util.find_spec("mujoco_warp") is None:
         missing = "CUDA GPU" if jax.default_backend() != "gpu" else "mujoco-warp package"
         raise UsageError(f"--impl warp needs a CUDA GPU with mujoco-warp and warp-lang installed, and this "
@@ -143,11 +143,10 @@ def make_env(cfg: TrainConfig, opts: RunOptions, log):
         raise UsageError("--stop-at-target needs the target check; give --target-episodes >= 1")
     if opts.target_episodes < 0:
         raise UsageError(f"--target-episodes must be >= 0, got {opts.target_episodes}")
-    env_kwargs = {"physics": cfg.physics} if cfg.task != "PointReach" else {}
     batch = max(cfg.num_envs, opts.eval_episodes, opts.target_episodes) * (len(opts.members) if opts.members else 1)
-    env_kwargs.update(env_backend(cfg.task, opts.impl, opts.warp_contacts_per_env, batch))
+    env_kwargs = env_backend(cfg.task, opts.impl, opts.warp_contacts_per_env, batch)
     try:
-        env = envs.make(cfg.task, **env_kwargs)
+        env = envs.make_run_env(cfg.task, cfg.physics, **env_kwargs)
     except ValueError as e:  # e.g. an unknown --physics profile: a usage error like every other bad flag
         raise UsageError(str(e)) from None
     if opts.impl != "jax":

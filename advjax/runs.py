@@ -41,8 +41,8 @@ class Policy:
 
 
 def make_env(task: str, physics: str):
-    """The env of `task` under the physics profile `physics` (PointReach has no profiles)."""
-    return envs.make(task, **({"physics": physics} if task != "PointReach" else {}))
+    """The env of `task` under the physics profile `physics` (where the task has profiles)."""
+    return envs.make_run_env(task, physics)
 
 
 def load(path: str) -> Policy:

@@ -148,7 +148,7 @@ def record(env, cfg, pro_params, adv_params, obs_stats, alpha, source, episodes,
 
     Returns NumPy arrays: the captured states [episodes, T+1, ...] (qpos, and mocap_pos / mocap_quat / goal
     where the task has them; index 0 is the reset state) and the per-episode results of
-    `advjax.training.episode_summary` [episodes] (return, success_once and success_final where reported).
+    `advjax.acting.episode_summary` [episodes] (return, success_once and success_final where reported).
     """
     key = (env, cfg, int(episodes), bool(adversary_deterministic))
     try:
