@@ -13,9 +13,13 @@ or a locked second robot).
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from advjax.networks import LOG_STD_MAX, LOG_STD_MIN
 from advjax.types import MODES, SOURCES, Mode, Source
 
 
@@ -40,13 +44,9 @@ def adversary_action(source: str, learned: jax.Array | None, shape, key: jax.Arr
 
 
 # ---- The internal disturbance on the host, in NumPy: plain-MuJoCo evaluation (advjax.sim2sim) and the deploy loop.
-import math  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from advjax.networks import LOG_STD_MAX, LOG_STD_MIN  # noqa: E402
-
 _LOG_STD_OFFSET = math.log((0.0 - LOG_STD_MIN) / (LOG_STD_MAX - 0.0))
+
+
 def host_source(source: str) -> Source:
     """`source` as a Source; a ValueError naming SOURCES when it is none of them."""
     if source not in SOURCES:
