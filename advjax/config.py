@@ -54,6 +54,11 @@ class SACConfig:
     # False: three steps, the actor on the freshly updated critic. Needs actor_delay == 1.
     fused_update: bool = False
     compute_dtype: str = "float32"  # dtype the networks' layers compute in: "float32" or "bfloat16"
+    # A distributional (C51) critic: each critic a categorical distribution over this many returns evenly spaced
+    # in [v_min, v_max], trained by cross-entropy to the projected soft Bellman target; 0: scalar Q critics.
+    critic_atoms: int = 0
+    v_min: float = -100.0  # lowest return of the distributional critic's support (scaled reward units)
+    v_max: float = 100.0  # highest return of the distributional critic's support
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", _positive_int_tuple("hidden", self.hidden))
@@ -82,6 +87,14 @@ class SACConfig:
             not (self.fused_update and self.actor_delay > 1),
             f"fused_update=True updates actor and temperature at every step, so it needs actor_delay=1, "
             f"got actor_delay={self.actor_delay}; set fused_update=False to delay the actor",
+        )
+        _check(
+            isinstance(self.critic_atoms, int) and (self.critic_atoms == 0 or self.critic_atoms >= 2),
+            f"critic_atoms must be 0 (scalar critics) or an int >= 2, got {self.critic_atoms!r}",
+        )
+        _check(
+            math.isfinite(self.v_min) and math.isfinite(self.v_max) and self.v_min < self.v_max,
+            f"the distributional critic's support needs finite v_min < v_max, got [{self.v_min}, {self.v_max}]",
         )
         _check(
             self.compute_dtype in COMPUTE_DTYPES,
@@ -227,11 +240,18 @@ PRESETS = {
     "gpu": dict(num_envs=512, iterations=48, iterations_per_chunk=8, updates_per_rollout=512,
                 buffer_capacity=1_000_000,
                 sac=dict(hidden=(256, 256), critic_hidden=(256, 256), batch_size=4096, layer_norm=True, tau=0.01)),
+    # Time to a robust policy on one GPU: thousands of envs, many large-batch updates per rollout, the target
+    # check after every iteration, brax's temperature settings (initial 1; target entropy per task below).
+    "rapid": dict(num_envs=2048, iterations=40, iterations_per_chunk=1, updates_per_rollout=4096,
+                  buffer_capacity=1_000_000,
+                  sac=dict(hidden=(256, 256), critic_hidden=(256, 256), batch_size=8192, tau=0.01,
+                           init_temperature=1.0)),
 }
 
 # Per task and preset, values over the preset's ("sac" merged into the preset's "sac").
 TASK_PRESETS = {
-    "DClawTurnFixed": {"cpu": dict(sac=dict(target_entropy=-4.5))},  # -|A|/2 for the claw's 9 joints, as brax
+    # -|A|/2 for the claw's 9 joints, as brax
+    "DClawTurnFixed": {"cpu": dict(sac=dict(target_entropy=-4.5)), "rapid": dict(sac=dict(target_entropy=-4.5))},
     "DoubleArmPick": {
         "tiny": dict(num_envs=8, iterations=2, updates_per_rollout=16, buffer_capacity=8 * 50 * 8),
         # The paper's code: batch 512, lr 1e-4, polyak 0.95, 3 x 512 nets, gamma 0.98, HER k = 4, normalised

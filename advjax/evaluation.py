@@ -107,17 +107,45 @@ def cell_format(metric: str):
     return (lambda v: f"{100 * v:.0f}%") if metric.startswith("success") else (lambda v: f"{v:.1f}")
 
 
+BOOTSTRAP_RESAMPLES = 10_000  # resamples of the seeds behind every 95 % interval of spread()
+
+
 def spread(values, axis=None) -> dict:
-    """mean, std, min and max of `values` (over `axis`; all of them by default), as floats or lists."""
+    """The spread of `values` over `axis` (all of them by default), as floats or lists: mean, std (the SAMPLE
+    std, ddof 1; 0 for a single value), ci95_low / ci95_high (a 95 % percentile bootstrap interval of the mean:
+    BOOTSTRAP_RESAMPLES resamples with replacement along `axis`, a fixed generator), min, max and n (how many
+    values each statistic is over)."""
     v = np.asarray(values, np.float64)
-    return {stat: getattr(np, stat)(v, axis=axis).tolist() for stat in ("mean", "std", "min", "max")}
+    if axis is None:
+        v, axis = v.reshape(-1), 0
+    v = np.moveaxis(v, axis, 0)
+    n = v.shape[0]
+    picks = np.random.default_rng(0).integers(0, n, size=(BOOTSTRAP_RESAMPLES, n))
+    means = v[picks].mean(axis=1)  # [resamples, ...]
+    out = {"mean": v.mean(0), "std": v.std(0, ddof=1) if n > 1 else np.zeros(v.shape[1:]),
+           "ci95_low": np.percentile(means, 2.5, axis=0), "ci95_high": np.percentile(means, 97.5, axis=0),
+           "min": v.min(0), "max": v.max(0)}
+    return {**{k: np.asarray(x).tolist() for k, x in out.items()}, "n": int(n)}
 
 
-def format_spread(mean, std, lo, hi, percent: bool = True) -> str:
-    """`mean +- std [min, max]`, rates in whole percent."""
+SPREAD_HEADER = "mean +- sample std (95 % bootstrap interval of the mean) [min, max]"
+
+
+def format_spread(mean, std, lo, hi, percent: bool = True, ci=None) -> str:
+    """`mean +- std (ci_low-ci_high) [min, max]` (the interval only where `ci` is given), rates in whole
+    percent."""
     if percent:
-        return f"{100 * mean:.0f}% +- {100 * std:.0f} [{100 * lo:.0f}, {100 * hi:.0f}]"
-    return f"{mean:.1f} +- {std:.1f} [{lo:.1f}, {hi:.1f}]"
+        interval = f" ({100 * ci[0]:.0f}-{100 * ci[1]:.0f})" if ci is not None else ""
+        return f"{100 * mean:.0f}% +- {100 * std:.0f}{interval} [{100 * lo:.0f}, {100 * hi:.0f}]"
+    interval = f" ({ci[0]:.1f} to {ci[1]:.1f})" if ci is not None else ""
+    return f"{mean:.1f} +- {std:.1f}{interval} [{lo:.1f}, {hi:.1f}]"
+
+
+def spread_cells(s: dict, percent: bool = True) -> list[str]:
+    """format_spread of every entry of a spread() dict of lists (one cell per alpha)."""
+    cis = zip(s["ci95_low"], s["ci95_high"]) if "ci95_low" in s else [None] * len(s["mean"])
+    return [format_spread(m, sd, lo, hi, percent, ci)
+            for m, sd, lo, hi, ci in zip(s["mean"], s["std"], s["min"], s["max"], cis)]
 
 
 def format_table(results: dict, metric: str = "success_once", row_names: dict | None = None) -> str:
@@ -189,8 +217,9 @@ def mismatch_grid(evaluator, env, pro_params, adv_params, obs_stats, alpha, sour
 
 def aggregate_seeds(results: list, metrics=("success_once", "success_final", "return")) -> list:
     """Mean and spread over training seeds: results of the same task, algo, training alpha and training budget
-    (env steps; e.g. the members of a population run) grouped, and per source and alpha the mean, std, min
-    and max of each metric over the group's policies. Only groups of two or more policies are returned."""
+    (env steps; e.g. the members of a population run) grouped, and per source and alpha the spread() of each
+    metric over the group's policies (sample std, bootstrap interval). Only groups of two or more policies are
+    returned."""
     groups = {}
     for res in results:
         key = (res.get("task"), res.get("algo"), res.get("train_alpha"), res.get("env_steps"))
@@ -214,14 +243,12 @@ def aggregate_seeds(results: list, metrics=("success_once", "success_final", "re
 
 
 def format_seed_table(entry: dict, metric: str = "success_once") -> str:
-    """Markdown: mean +- std [min, max] over the group's seeds, one row per source."""
-    head = (f"| {entry['algo']} (train alpha {entry['train_alpha']:g}) {metric}, {len(entry['seeds'])} seeds | "
-            + " | ".join(f"alpha={a:g}" for a in entry["alphas"]) + " |")
+    """Markdown: per source and alpha, SPREAD_HEADER over the group's seeds, one row per source."""
+    head = (f"| {entry['algo']} (train alpha {entry['train_alpha']:g}) {metric}, {len(entry['seeds'])} seeds: "
+            f"{SPREAD_HEADER} | " + " | ".join(f"alpha={a:g}" for a in entry["alphas"]) + " |")
     lines = [head, "|---|" + "---|" * len(entry["alphas"])]
     for source in ("zero", "random", "adversary"):
         if source in entry:
-            s = entry[source][metric]
-            cells = [format_spread(*cell, percent=metric.startswith("success"))
-                     for cell in zip(s["mean"], s["std"], s["min"], s["max"])]
-            lines.append(f"| {source} | " + " | ".join(cells) + " |")
+            lines.append(f"| {source} | " + " | ".join(spread_cells(entry[source][metric],
+                                                                   metric.startswith("success"))) + " |")
     return "\n".join(lines)

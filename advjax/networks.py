@@ -81,21 +81,25 @@ class Actor(nn.Module):
 
 
 class _Critic(nn.Module):
-    """A single Q network: (obs, action) -> Q of shape [...]."""
+    """A single Q network: (obs, action) -> Q of shape [...], or with atoms > 0 the logits [..., atoms] of a
+    categorical return distribution."""
 
     hidden: Sequence[int]  # widths of the hidden layers
     layer_norm: bool = False  # LayerNorm in the hidden layers
     dtype: Dtype = jnp.float32  # compute dtype of the layers; parameters and the output are float32
+    atoms: int = 0  # 0: one Q value; else the number of logits of the distributional head
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
         x = jnp.concatenate([obs, action], axis=-1)
         x = MLP(self.hidden, self.layer_norm, dtype=self.dtype)(x)
-        return _to_float32(nn.Dense(1, dtype=self.dtype)(x)[..., 0])
+        out = _to_float32(nn.Dense(max(self.atoms, 1), dtype=self.dtype)(x))
+        return out if self.atoms else out[..., 0]
 
 
 class Critics(nn.Module):
-    """An ensemble of independent Q networks: (obs, action) -> Q of shape [..., n_critics].
+    """An ensemble of independent Q networks: (obs, action) -> Q of shape [..., n_critics], or with atoms > 0
+    logits of shape [..., n_critics, atoms].
 
     nn.vmap stacks the parameters on a leading ensemble axis and splits the init
     RNG, so each member is a separately initialised parameter set.
@@ -105,6 +109,7 @@ class Critics(nn.Module):
     n_critics: int = 2  # ensemble size
     layer_norm: bool = False  # LayerNorm in the hidden layers
     dtype: Dtype = jnp.float32  # compute dtype of the layers; parameters and Q are float32
+    atoms: int = 0  # 0: scalar Q; else the logits of a categorical return distribution per member
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
@@ -113,10 +118,10 @@ class Critics(nn.Module):
             variable_axes={"params": 0},
             split_rngs={"params": True},
             in_axes=None,  # every member sees the same inputs
-            out_axes=-1,
+            out_axes=-2 if self.atoms else -1,
             axis_size=self.n_critics,
         )
-        return ensemble(self.hidden, self.layer_norm, dtype=self.dtype, name="ensemble")(obs, action)
+        return ensemble(self.hidden, self.layer_norm, dtype=self.dtype, atoms=self.atoms, name="ensemble")(obs, action)
 
 
 def log_one_minus_tanh_sq(u: jax.Array) -> jax.Array:

@@ -66,18 +66,18 @@ def alpha_sweep_figure(results: list[dict], path: str, metric: str = "return") -
 
 def alpha_sweep_seeds_figure(groups: list[dict], path: str, metric: str = "return") -> None:
     """Fig. 4 a-c over training seeds: per group (advjax.evaluation.aggregate_seeds of the sweeps) the mean
-    over seeds against alpha, the band one std over seeds, dotted lines the worst and best seed."""
+    over seeds against alpha, the band the 95 % bootstrap interval of that mean, dotted lines the worst and best
+    seed."""
     def curve(ax, g, source, label, linestyle):
         s, x = g[source][metric], g["alphas"]
         ax.plot(x, s["mean"], marker="o", ms=3, linestyle=linestyle, label=label)
         color = ax.lines[-1].get_color()
-        ax.fill_between(x, [m - d for m, d in zip(s["mean"], s["std"])],
-                        [m + d for m, d in zip(s["mean"], s["std"])], alpha=0.15, color=color)
+        ax.fill_between(x, s["ci95_low"], s["ci95_high"], alpha=0.15, color=color)
         for bound in ("min", "max"):
             ax.plot(x, s[bound], linestyle=":", linewidth=0.8, color=color)
 
     _sweep_figure(groups, path, curve, lambda g: f"{_label(g)} ({len(g['seeds'])} seeds)",
-                  f"episode {metric}, mean over seeds", "band: 1 std over seeds; dotted: the worst and best seed")
+                  f"episode {metric}, mean over seeds", "band: 95 % bootstrap interval of the mean over seeds; dotted: the worst and best seed")
 
 
 def valve_angle_figure(results: list[dict], path: str) -> None:

@@ -7,6 +7,10 @@ One agent serves both players of adversarial SAC:
     the critic learns the protagonist-style soft value of r, and the actor
     minimises temperature*log_pi + min(Q1, Q2).
 
+`critic_atoms > 0` makes every critic distributional (C51: a categorical
+distribution over returns on a fixed support, trained by cross-entropy to the
+projected soft Bellman target; the actor follows its expected value).
+
 Two opt-in speed options (see SACConfig): `fused_update` computes the critic,
 actor and temperature gradients in one backward pass (the actor then follows the
 pre-update critic, as brax does), and `compute_dtype="bfloat16"` runs the
@@ -28,7 +32,9 @@ from advjax.types import AgentState, Objective, Params, Transition
 
 Metrics = dict[str, jax.Array]
 ActorApply = Callable[[Params, jax.Array], tuple[jax.Array, jax.Array]]  # obs -> (mean, log_std)
-CriticApply = Callable[[Params, jax.Array, jax.Array], jax.Array]  # (obs, act) -> [..., n_critics]
+# (obs, act) -> Q [..., n_critics]; inside the losses the critics' raw output (logits [..., n_critics, atoms]
+# for a distributional critic, see q_values).
+CriticApply = Callable[[Params, jax.Array, jax.Array], jax.Array]
 
 
 class SAC(NamedTuple):
@@ -38,7 +44,7 @@ class SAC(NamedTuple):
     act: Callable[..., jax.Array]  # (actor_params, obs, key, deterministic=False) -> action
     update: Callable[[AgentState, Transition, jax.Array], tuple[AgentState, Metrics]]  # one gradient step
     actor_apply: ActorApply  # (actor_params, obs) -> (mean, log_std)
-    critic_apply: CriticApply  # (critic_params, obs, action) -> Q [..., n_critics]
+    critic_apply: CriticApply  # (critic_params, obs, action) -> Q [..., n_critics] (expected, if distributional)
 
 
 def resolve_target_entropy(cfg: SACConfig, action_size: int) -> float:
@@ -66,7 +72,8 @@ def critic_loss(
     actor_apply: ActorApply,
     cfg: SACConfig,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Sum over critics of the batch-mean squared soft Bellman error.
+    """Sum over critics of the batch-mean squared soft Bellman error (of the batch-mean cross-entropy to the
+    projected target distribution, for a distributional critic).
 
     `key` is used as-is to sample a' ~ pi(.|next_obs). The target is the same
     for both objectives: under "literal" the critic still learns the
@@ -82,6 +89,9 @@ def critic_loss(
 def _bellman_loss(critic_params, target_critic_params, next_policy, temperature, batch, key, *, critic_apply, cfg):
     """critic_loss given next_policy = (mean, log_std) of the policy at batch.next_obs."""
     next_action, next_log_pi = sample_tanh_gaussian(*next_policy, key)
+    if cfg.critic_atoms:
+        return _categorical_bellman_loss(critic_params, target_critic_params, next_action, next_log_pi, temperature,
+                                         batch, critic_apply=critic_apply, cfg=cfg)
     next_q_min = jnp.min(critic_apply(target_critic_params, batch.next_obs, next_action), axis=-1)
     target = critic_target(cfg.reward_scale * batch.reward, batch.discount, next_q_min, next_log_pi, temperature)
     target = jax.lax.stop_gradient(target)
@@ -89,6 +99,49 @@ def _bellman_loss(critic_params, target_critic_params, next_policy, temperature,
     batch_axes = tuple(range(q.ndim - 1))
     loss = jnp.sum(jnp.mean(jnp.square(q - target[..., None]), axis=batch_axes))
     return loss, {"q": q, "target": target}
+
+
+def critic_support(cfg: SACConfig) -> jax.Array:
+    """The returns [atoms] of the distributional critic: evenly spaced from v_min to v_max."""
+    return jnp.linspace(cfg.v_min, cfg.v_max, cfg.critic_atoms, dtype=jnp.float32)
+
+
+def q_values(critic_out: jax.Array, cfg: SACConfig) -> jax.Array:
+    """Q [..., n_critics] from the critics' output: itself for scalar critics, the expected return of each
+    categorical distribution (logits [..., n_critics, atoms]) for distributional ones."""
+    if not cfg.critic_atoms:
+        return critic_out
+    return jnp.sum(jax.nn.softmax(critic_out, axis=-1) * critic_support(cfg), axis=-1)
+
+
+def categorical_projection(target_returns: jax.Array, probs: jax.Array, support: jax.Array) -> jax.Array:
+    """C51's projection: the distribution with mass probs[..., i] at target_returns[..., i] (clipped to the
+    support's range), moved onto the evenly spaced support [K] by splitting each mass between its two
+    neighbouring atoms in proportion to closeness. Keeps the total mass and, inside the range, the mean."""
+    v_min, v_max = support[0], support[-1]
+    position = (jnp.clip(target_returns, v_min, v_max) - v_min) / (support[1] - support[0])  # [..., K] in [0, K-1]
+    atoms = jnp.arange(support.shape[0], dtype=position.dtype)
+    weight = jnp.clip(1.0 - jnp.abs(position[..., :, None] - atoms), 0.0, 1.0)  # [..., K source, K atoms]
+    return jnp.sum(probs[..., :, None] * weight, axis=-2)
+
+
+def _categorical_bellman_loss(critic_params, target_critic_params, next_action, next_log_pi, temperature, batch, *,
+                              critic_apply, cfg):
+    """The distributional critic's loss: cross-entropy of every critic against the soft Bellman target
+    r + discount * (z - temperature * log pi(a'|s')) of the target critic whose expected return at (s', a') is
+    lowest (the min over the ensemble, as the scalar target), projected onto the support z."""
+    support = critic_support(cfg)
+    next_probs = jax.nn.softmax(critic_apply(target_critic_params, batch.next_obs, next_action), axis=-1)
+    lowest = jnp.argmin(jnp.sum(next_probs * support, axis=-1), axis=-1)  # [...]
+    next_probs = jnp.take_along_axis(next_probs, lowest[..., None, None], axis=-2)[..., 0, :]  # [..., K]
+    returns = (cfg.reward_scale * batch.reward)[..., None] + batch.discount[..., None] * (
+        support - temperature * next_log_pi[..., None])
+    target = jax.lax.stop_gradient(categorical_projection(returns, next_probs, support))  # [..., K]
+    logits = critic_apply(critic_params, batch.obs, batch.action)  # [..., n, K]
+    cross_entropy = -jnp.sum(target[..., None, :] * jax.nn.log_softmax(logits, axis=-1), axis=-1)  # [..., n]
+    batch_axes = tuple(range(cross_entropy.ndim - 1))
+    loss = jnp.sum(jnp.mean(cross_entropy, axis=batch_axes))
+    return loss, {"q": q_values(logits, cfg), "target": jnp.sum(target * support, axis=-1)}
 
 
 def actor_loss(
@@ -116,7 +169,7 @@ def actor_loss(
 def _policy_loss(policy, critic_params, temperature, obs, key, *, critic_apply, cfg):
     """actor_loss given policy = (mean, log_std) of the policy at obs and a constant temperature."""
     action, log_pi = sample_tanh_gaussian(*policy, key)
-    q_min = jnp.min(critic_apply(critic_params, obs, action), axis=-1)
+    q_min = jnp.min(q_values(critic_apply(critic_params, obs, action), cfg), axis=-1)
     q_sign = -1.0 if cfg.objective == Objective.CONSISTENT else 1.0
     return jnp.mean(temperature * log_pi + q_sign * q_min), log_pi
 
@@ -204,7 +257,7 @@ def make_sac(obs_size: int, action_size: int, cfg: SACConfig) -> SAC:
     """Build the networks, optimisers and pure init/act/update functions of one agent."""
     dtype = jnp.dtype(cfg.compute_dtype)
     actor = Actor(action_size, cfg.hidden, dtype=dtype)
-    critic = Critics(cfg.critic_hidden, cfg.n_critics, cfg.layer_norm, dtype=dtype)
+    critic = Critics(cfg.critic_hidden, cfg.n_critics, cfg.layer_norm, dtype=dtype, atoms=cfg.critic_atoms)
     opts = _Optimizers(
         actor=make_optimizer(cfg.actor_lr, cfg.grad_clip),
         critic=make_optimizer(cfg.critic_lr, cfg.grad_clip),
@@ -217,7 +270,7 @@ def make_sac(obs_size: int, action_size: int, cfg: SACConfig) -> SAC:
         act=_make_act(actor),
         update=make_update(actor, critic, opts, target_entropy, cfg),
         actor_apply=actor.apply,
-        critic_apply=critic.apply,
+        critic_apply=lambda params, obs, action: q_values(critic.apply(params, obs, action), cfg),
     )
 
 

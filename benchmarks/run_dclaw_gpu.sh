@@ -11,6 +11,8 @@
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh rollout # raw env steps/s and the training rollout's, both tasks, 1k-32k envs
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh sacgap  # the SAC population's Table I (100 episodes, MJX) and ROBEL's side
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh updates # SAC updates and brax: scan unroll 1 and 4, CUDA graphs
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh recipe  # time to target of recipe variants, WAVES of concurrent runs
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh ttt     # time to target alone on the card: RECIPE (+EXTRA), 5 seeds of it, gpu
 # Environment: ALGOS (default "adv-sac sac"), TRAIN_LIMIT seconds per run (default 140), EVAL=0 skips evaluation,
 # SEEDS (default 3), PICK_ITERATIONS (default: the preset's).
 set -u -o pipefail
@@ -115,6 +117,23 @@ if [ "$1" = sacgap ]; then  # POP: the populations' exports; the SAC protagonist
     --out "$OUT/table1_pop_sac_gpu.json" 2>&1 | log sacgap
   timeout ${ROBEL_LIMIT:-300} python3 benchmarks/robel_table.py "$OUT/table1_pop_sac_gpu.json" --runs $P --adversary $ADV \
     --jobs ${JOBS:-12} --out "$OUT/robel_vs_mjx_sac_gpu.json" 2>&1 | log sacgap &
+fi
+if [ "$1" = recipe ] || [ "${2:-}" = recipe ]; then  # WAVES: variant lists split by "|", each wave's runs at once
+  IFS='|' read -ra waves <<< "${WAVES:-base lr1e-3 ln c51 interleaved|envs1024 envs8192 batch16k wide simultaneous}"
+  i=0
+  for wave in "${waves[@]}"; do
+    i=$((i + 1))
+    python3 benchmarks/time_to_target.py --variants $wave --parallel ${PARALLEL:-5} --time-limit "$TRAIN_LIMIT" \
+      --kill-after ${KILL_AFTER:-90} --out "$OUT/recipe_wave$i" 2>&1 | log recipe
+  done
+fi
+if [ "$1" = ttt ] || [ "${2:-}" = ttt ]; then  # one run at a time, cold compilation cache each
+  for what in "single:${RECIPE:-base}:1:${TTT_LIMIT:-150}" "pop:${RECIPE:-base}:5:${POP_LIMIT:-170}" "gpu:gpu:1:${GPU_LIMIT:-150}"; do
+    IFS=: read -r tag variant seeds limit <<< "$what"
+    extra=${EXTRA:-}; [ "$variant" = gpu ] && extra=""
+    python3 benchmarks/time_to_target.py --variants $variant --extra "$extra" --seeds $seeds --time-limit $limit \
+      --kill-after 60 --out "$OUT/ttt_$tag" 2>&1 | log ttt
+  done
 fi
 if [ "$1" = contacts ] || [ "${2:-}" = contacts ]; then  # raw D'Claw env steps/s: the 12-pair model (a HEAD tree in .prev) against the new pairs
   for b in ${BATCHES:-8192 1024 32768}; do

@@ -17,7 +17,7 @@ the two critics, Adam lr 3e-4 everywhere, as in DClawTurnFixed):
     the networks' Dense (and LayerNorm) layers computing in bfloat16; parameters, network outputs, losses
     and Adam stay float32.
   * `advjax-fused-bf16` (and `advjax-fused-bf16+LN`): both options.
-  * `brax`: brax's SAC update as `brax.training.agents.sac.train` composes one `sgd_step`: the
+  * `brax` (and `brax+LN`, LayerNorm in brax's Q network: `q_network_layer_norm=True`): brax's SAC update as `brax.training.agents.sac.train` composes one `sgd_step`: the
     losses of `sac.losses.make_losses` on `sac.networks.make_sac_networks`, each wrapped by
     `brax.training.gradients.gradient_update_fn` (alpha, then critic, then actor on the pre-update critic,
     as brax does), then its Polyak target update; brax's fixed alpha Adam lr 3e-4, no observation
@@ -32,7 +32,8 @@ random transitions held on the device (`--pool-size` rows, default 1M as in the 
 then gathers them, so the buffer sampling of training is included. The compile
 (`jit(...).lower(...).compile()`) is timed apart; one warm-up call is run and not timed; then `--repeats`
 calls are timed with `jax.block_until_ready` and the median is reported. updates/s = K / median seconds,
-samples/s = updates/s * B; "vs brax" is the ratio of a row's updates/s to brax's at the same batch size. Each
+samples/s = updates/s * B; "vs brax" is the ratio of a row's updates/s to brax's at the same batch size with the
+same critic (a `+LN` row against `brax+LN`, the others against `brax`; `brax_compared` names it). Each
 advjax row of the JSON output also records its `sac_overrides` of the SACConfig.
 
 Every row also counts the kernels of its compiled program (`kernels`: the fusion and custom-call, e.g.
@@ -92,7 +93,8 @@ _SPEED_OPTIONS = {"": {}, "-fused": {"fused_update": True}, "-bf16": {"compute_d
                   "-fused-bf16": {"fused_update": True, "compute_dtype": "bfloat16"}}
 ADVJAX_VARIANTS = {f"advjax{speed}{ln}": {**options, **({"layer_norm": True} if ln else {})}
                    for speed, options in _SPEED_OPTIONS.items() for ln in ("", "+LN")}
-VARIANTS = (*ADVJAX_VARIANTS, "brax")
+BRAX_VARIANTS = {"brax": False, "brax+LN": True}  # brax's update, without and with LayerNorm in its Q network
+VARIANTS = (*ADVJAX_VARIANTS, *BRAX_VARIANTS)
 
 
 def advjax_variant(batch: int, **overrides):
@@ -128,7 +130,7 @@ class BraxLearner(NamedTuple):
     normalizer_params: Any
 
 
-def brax_variant(batch: int, pmap_axis_name: str | None):
+def brax_variant(batch: int, pmap_axis_name: str | None, q_layer_norm: bool = False):
     from brax.training import gradients
     from brax.training import types as brax_types
     from brax.training.acme import running_statistics, specs
@@ -138,7 +140,7 @@ def brax_variant(batch: int, pmap_axis_name: str | None):
     tau = 0.005
     # normalize_observations=False in brax's trainer: the preprocessor ignores the normaliser state.
     nets = sac_networks.make_sac_networks(OBS_SIZE, ACTION_SIZE, preprocess_observations_fn=lambda x, y: x,
-                                          hidden_layer_sizes=HIDDEN)
+                                          hidden_layer_sizes=HIDDEN, q_network_layer_norm=q_layer_norm)
     temperature_loss, critic_loss, actor_loss = sac_losses.make_losses(nets, reward_scaling=1.0, discounting=GAMMA,
                                                                  action_size=ACTION_SIZE)
     temperature_opt, policy_opt, q_opt = optax.adam(3e-4), optax.adam(LR), optax.adam(LR)  # brax: alpha lr fixed 3e-4
@@ -304,8 +306,8 @@ def main(argv=None):
     for batch in args.batch_sizes:
         rows = []
         for impl in args.variants:
-            if impl == "brax":
-                init, upd = brax_variant(batch, "i" if args.brax_pmap else None)
+            if impl in BRAX_VARIANTS:
+                init, upd = brax_variant(batch, "i" if args.brax_pmap else None, BRAX_VARIANTS[impl])
                 row = measure(impl, init, upd, pool, batch, args.updates, args.repeats, args.brax_pmap, args.unroll)
             else:
                 init, upd = advjax_variant(batch, **ADVJAX_VARIANTS[impl])
@@ -315,12 +317,16 @@ def main(argv=None):
             print(f"batch {batch:6d} {impl:20s}: {row['updates_per_s']:10,.0f} updates/s "
                   f"{row['samples_per_s']:14,.0f} samples/s, {row['kernels']} kernels "
                   f"(compile {row['compile_s']:.1f} s)", flush=True)
-        brax_rate = next((r["updates_per_s"] for r in rows if r["impl"] == "brax"), None)
+        # Each row against brax with the same critic (LayerNorm or not), where that brax row ran.
+        brax_rates = {BRAX_VARIANTS[r["impl"]]: r["updates_per_s"] for r in rows if r["impl"] in BRAX_VARIANTS}
         for r in rows:
-            r["ratio_vs_brax"] = r["updates_per_s"] / brax_rate if brax_rate else None
-        if brax_rate:
-            print("  vs brax: " + ", ".join(f"{r['impl']} {r['ratio_vs_brax']:.2f}x" for r in rows
-                                            if r["impl"] != "brax"), flush=True)
+            ln = BRAX_VARIANTS[r["impl"]] if r["impl"] in BRAX_VARIANTS else r["impl"].endswith("+LN")
+            r["ratio_vs_brax"] = r["updates_per_s"] / brax_rates[ln] if ln in brax_rates else None
+            r["brax_compared"] = ("brax+LN" if ln else "brax") if ln in brax_rates else None
+        compared = [r for r in rows if r["impl"] not in BRAX_VARIANTS and r["ratio_vs_brax"] is not None]
+        if compared:
+            print("  vs brax (same critic): " + ", ".join(f"{r['impl']} {r['ratio_vs_brax']:.2f}x" for r in compared),
+                  flush=True)
         results["rows"] += rows
         if args.out:
             with open(args.out, "w") as f:

@@ -444,3 +444,24 @@ def test_policy_section_says_how_it_was_trained_and_holds_its_tables():
     assert "trained against the second robot at alpha 1" in pick and "| random robot | 100% | 50% |" in pick
     assert report_format.format_summary([], []) == ""
     assert report_format.success_metrics({"zero": {"success_once": [1.0]}}) == ["success_once"]
+
+
+def test_spread_is_the_sample_std_with_a_bootstrap_interval_and_its_cells_say_so():
+    import numpy as np
+
+    from advjax.evaluation import format_seed_table, spread
+
+    seeds = np.array([[0.4, 1.0], [0.6, 1.0], [0.8, 1.0], [1.0, 1.0]])  # [seeds, alphas]
+    s = spread(seeds, axis=0)
+    assert s["n"] == 4 and s["mean"] == pytest.approx([0.7, 1.0])
+    assert s["std"] == pytest.approx([np.std(seeds[:, 0], ddof=1), 0.0])  # ddof 1: 0.258, not ddof 0's 0.224
+    assert s["ci95_low"][0] < 0.7 < s["ci95_high"][0] and 0.4 <= s["ci95_low"][0] and s["ci95_high"][0] <= 1.0
+    assert s["ci95_low"][1] == s["ci95_high"][1] == 1.0  # every resample of a constant has its mean
+    assert spread([0.5])["std"] == 0.0 and spread([0.5])["n"] == 1
+    assert spread(seeds)["n"] == 8  # axis None: over every value
+    entry = {"algo": "adv-sac", "train_alpha": 0.6, "seeds": [0, 1, 2, 3], "alphas": [0.5, 0.8],
+             "random": {"success_once": s}}
+    head, _, row = format_seed_table(entry).splitlines()
+    assert "sample std" in head and "bootstrap" in head
+    lo, hi = round(100 * s["ci95_low"][0]), round(100 * s["ci95_high"][0])
+    assert row.startswith(f"| random | 70% +- 26 ({lo}-{hi}) [40, 100] | 100% +- 0 (100-100) [100, 100]")

@@ -110,7 +110,7 @@ def test_evaluate_population_run_members_seed_spread_and_exploitability(tmp_path
     for source in ("zero", "random", "adversary"):
         per_member = np.asarray([r[source]["return"] for r in results])
         np.testing.assert_allclose(group[source]["return"]["mean"], per_member.mean(0), rtol=1e-6)
-        np.testing.assert_allclose(group[source]["return"]["std"], per_member.std(0), rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(group[source]["return"]["std"], per_member.std(0, ddof=1), rtol=1e-6, atol=1e-9)
         final = np.asarray([r[source]["success_final"] for r in results])
         np.testing.assert_allclose(group[source]["success_final"]["mean"], final.mean(0), rtol=1e-6)
     for r in results:

@@ -22,6 +22,7 @@ from advjax.config import SACConfig
 from advjax.nstep import nstep_transitions
 from advjax.sac import (
     actor_loss,
+    categorical_projection,
     critic_loss,
     critic_target,
     fused_losses,
@@ -529,11 +530,12 @@ def _bandit_batch(key, batch_size):
     return Transition(obs=obs, action=action, reward=reward, discount=jnp.zeros_like(reward), next_obs=obs)
 
 
-@pytest.fixture(scope="module")
-def bandit_errors():
+@pytest.fixture(scope="module", params=[0, 51], ids=["scalar", "c51"])
+def bandit_errors(request):
+    # Rewards lie in [-8, 0]; the distributional critic's support covers them.
     cfg = SACConfig(
         hidden=(32, 32), critic_hidden=(32, 32), actor_lr=1e-3, critic_lr=1e-3, temperature_lr=1e-3,
-        gamma=0.5, init_temperature=0.1, batch_size=128,
+        gamma=0.5, init_temperature=0.1, batch_size=128, critic_atoms=request.param, v_min=-10.0, v_max=2.0,
     )
     sac = make_sac(2, 2, cfg)
 
@@ -567,6 +569,56 @@ def test_sac_learns_a_continuous_bandit(bandit_errors):
     assert trained < 0.1, bandit_errors
 
 
+# ---------------------------------------------------------------- distributional critic
+
+
+def test_categorical_projection_keeps_mass_and_mean_and_clips():
+    support = jnp.linspace(-2.0, 2.0, 5)  # atoms 1 apart
+    rng = np.random.default_rng(0)
+    probs = jnp.asarray(rng.dirichlet(np.ones(5), size=4), jnp.float32)
+    returns = jnp.asarray(rng.uniform(-2.0, 2.0, size=(4, 5)), jnp.float32)
+    out = categorical_projection(returns, probs, support)
+    np.testing.assert_allclose(out.sum(-1), 1.0, atol=1e-6)
+    np.testing.assert_allclose((out * support).sum(-1), (probs * returns).sum(-1), atol=1e-5)
+    # A mass on an atom stays there; one between atoms splits by distance; one outside goes to the edge.
+    one = jnp.array([1.0, 0, 0, 0, 0])
+    np.testing.assert_allclose(categorical_projection(jnp.full(5, 1.0), one, support), [0, 0, 0, 1, 0], atol=1e-6)
+    np.testing.assert_allclose(categorical_projection(jnp.full(5, 0.25), one, support), [0, 0, 0.75, 0.25, 0],
+                               atol=1e-6)
+    np.testing.assert_allclose(categorical_projection(jnp.full(5, -7.0), one, support), [1, 0, 0, 0, 0], atol=1e-6)
+
+
+def test_distributional_critic_learns_the_discounted_return():
+    """Critic steps only, on a two-state chain: s0 -> s1 with reward 1, then s1 -> s1 with reward 0.5 and
+    discount 0.5 (value 1 at s1), so Q(s0) = 1 + 0.5 * 1 = 1.5 whatever the action; the temperature is tiny."""
+    cfg = dataclasses.replace(TINY, critic_atoms=41, v_min=-1.0, v_max=3.0, critic_lr=3e-3, init_temperature=1e-6)
+    sac = make_sac(1, ACT, cfg)
+    state = sac.init(jax.random.key(0))
+    s0, s1 = jnp.zeros((64, 1)), jnp.ones((64, 1))
+    batch = Transition(obs=jnp.concatenate([s0, s1]), action=jnp.zeros((128, ACT)),
+                       reward=jnp.concatenate([jnp.full(64, 1.0), jnp.full(64, 0.5)]),
+                       discount=jnp.full(128, 0.5), next_obs=jnp.concatenate([s1, s1]))
+    optimizer = make_optimizer(cfg.critic_lr, None)
+    apply = Critics(cfg.critic_hidden, cfg.n_critics, atoms=cfg.critic_atoms).apply
+
+    @jax.jit
+    def step(carry, key):
+        params, target, opt_state = carry
+        loss_fn = lambda p: critic_loss(p, target, state.actor_params, jnp.log(1e-6), batch, key,
+                                        critic_apply=apply, actor_apply=sac.actor_apply, cfg=cfg)
+        (loss, _), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+        return (params, polyak(target, params, 0.05), opt_state), loss
+
+    carry = (state.critic_params, state.target_critic_params, optimizer.init(state.critic_params))
+    carry, losses = jax.lax.scan(step, carry, jax.random.split(jax.random.key(1), 1500))
+    q = sac.critic_apply(carry[0], jnp.array([[0.0], [1.0]]), jnp.zeros((2, ACT)))  # expected returns [2, n]
+    np.testing.assert_allclose(q[0], 1.5, atol=0.08)
+    np.testing.assert_allclose(q[1], 1.0, atol=0.08)
+    assert losses[-1] < losses[0]
+
+
 # ---------------------------------------------------------------- config
 
 
@@ -591,6 +643,8 @@ def test_sac_learns_a_continuous_bandit(bandit_errors):
         ("target_entropy", float("nan"), "target_entropy"),
         ("compute_dtype", "float16", "compute_dtype"),
         ("fused_update", 1, "fused_update"),
+        ("critic_atoms", 1, "critic_atoms"),
+        ("v_max", -200.0, "v_min < v_max"),
     ],
 )
 def test_config_validation(field, value, message):
