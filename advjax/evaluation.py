@@ -16,7 +16,9 @@ import numpy as np
 
 from advjax.acting import episode_summary, make_acting
 
-TABLE_ALPHAS = (0.0, 0.5, 0.8, 1.0)  # the paper's Table I amplitudes
+# The paper's Table I amplitudes and 0.05, the undisturbed read: with a deterministic reset and policy, alpha 0
+# is one trajectory repeated, while noise this small gives independent episodes that all but undisturbed.
+TABLE_ALPHAS = (0.0, 0.05, 0.5, 0.8, 1.0)
 
 
 def make_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = False):

@@ -37,9 +37,9 @@ def test_table_sweep_and_figures_hold_the_conditions(tiny_run, tmp_path, capsys)
     table = json.load(open(out))
     assert [r["run"] for r in table] == [tiny_run, policy]
     for r in table:
-        assert r["alphas"] == [0.0, 0.5, 0.8, 1.0]
+        assert r["alphas"] == [0.0, 0.05, 0.5, 0.8, 1.0]  # Table I's and the undisturbed read
         for source in ("zero", "random", "adversary"):
-            assert len(r[source]["success_once"]) == 4 and r[source]["episodes"] == 8
+            assert len(r[source]["success_once"]) == 5 and r[source]["episodes"] == 8
         # alpha 0 is no disturbance, whatever the source
         assert r["random"]["return"][0] == pytest.approx(r["zero"]["return"][0])
         assert r["adversary"]["return"][0] == pytest.approx(r["zero"]["return"][0])
@@ -51,7 +51,8 @@ def test_table_sweep_and_figures_hold_the_conditions(tiny_run, tmp_path, capsys)
     assert sweep[0]["alphas"][0] == 0.0 and sweep[0]["alphas"][-1] == pytest.approx(1.4)
     assert len(sweep[0]["alphas"]) == 15 and {"random", "adversary"} <= set(sweep[0])
     # The sweep's alpha 0.5 lane equals the table's alpha 0.5 evaluation (same key, one vmapped call each).
-    assert sweep[0]["random"]["return"][5] == pytest.approx(table[0]["random"]["return"][1], rel=1e-5)
+    half = table[0]["alphas"].index(0.5)
+    assert sweep[0]["random"]["return"][5] == pytest.approx(table[0]["random"]["return"][half], rel=1e-5)
     md = open(tmp_path / "res" / "table1.md").read()
     assert "| random |" in md and "| adversary |" in md and "alpha=0.8" in md
     assert md.count(" success_once |") == 2 and md.count(" success_final |") == 2  # both tables, per policy
@@ -273,7 +274,7 @@ def test_help_shows_each_default_as_written_on_the_command_line(capsys):
     with pytest.raises(SystemExit):
         evaluate.main(["--help"])
     text = " ".join(capsys.readouterr().out.split())
-    for shown in ("(default: 0,0.5,0.8,1)", "(default: zero,random,adversary)", "(default: 320x240)",
+    for shown in ("(default: 0,0.05,0.5,0.8,1)", "(default: zero,random,adversary)", "(default: 320x240)",
                   "episodes per condition (default: 100)", "(fresh adversaries; default: 256,256)"):
         assert shown in text
 
