@@ -44,7 +44,8 @@ def evaluate_policies(evaluator, pro_params, adv_params, obs_stats, alphas, sour
     """Per source and alpha: the mean of each per-episode result and the return's standard deviation, as
     plain Python lists. With `traces`, also the valve angle's per-step mean, std, min and max over episodes."""
     key = jax.random.key(seed)
-    out = {"alphas": [float(a) for a in alphas]}  # as given, not as float32 rounds them
+    # The alphas as given, not as float32 rounds them; the device that ran the episodes (e.g. "cpu", "NVIDIA H100").
+    out = {"alphas": [float(a) for a in alphas], "device": jax.devices()[0].device_kind}
     alphas = jnp.asarray(alphas, jnp.float32)
     for source in sources:
         res = jax.device_get(evaluator(pro_params, adv_params, obs_stats, alphas, key, source))
@@ -230,9 +231,13 @@ def aggregate_seeds(results: list, metrics=("success_once", "success_final", "re
     for (task, algo, alpha, env_steps), members in groups.items():
         if len(members) < 2 or any(m["alphas"] != members[0]["alphas"] for m in members):
             continue
+        episodes = {m[s]["episodes"] for m in members for s in ("zero", "random", "adversary")
+                    if "episodes" in m.get(s, {})}
         entry = {"task": task, "algo": algo, "train_alpha": alpha, "env_steps": env_steps,
                  "alphas": members[0]["alphas"], "seeds": [m.get("seed") for m in members],
-                 "runs": [m.get("run") for m in members]}
+                 "runs": [m.get("run") for m in members],
+                 "episodes": episodes.pop() if len(episodes) == 1 else sorted(episodes) or None,  # per cell
+                 "device": members[0].get("device")}
         for source in ("zero", "random", "adversary"):
             if not all(source in m for m in members):
                 continue
@@ -246,8 +251,10 @@ def aggregate_seeds(results: list, metrics=("success_once", "success_final", "re
 
 def format_seed_table(entry: dict, metric: str = "success_once") -> str:
     """Markdown: per source and alpha, SPREAD_HEADER over the group's seeds, one row per source."""
-    head = (f"| {entry['algo']} (train alpha {entry['train_alpha']:g}) {metric}, {len(entry['seeds'])} seeds: "
-            f"{SPREAD_HEADER} | " + " | ".join(f"alpha={a:g}" for a in entry["alphas"]) + " |")
+    cells = f", {entry['episodes']} episodes per cell" if entry.get("episodes") else ""
+    device = f" on {entry['device']}" if entry.get("device") else ""
+    head = (f"| {entry['algo']} (train alpha {entry['train_alpha']:g}) {metric}, {len(entry['seeds'])} seeds"
+            f"{cells}{device}: {SPREAD_HEADER} | " + " | ".join(f"alpha={a:g}" for a in entry["alphas"]) + " |")
     lines = [head, "|---|" + "---|" * len(entry["alphas"])]
     for source in ("zero", "random", "adversary"):
         if source in entry:

@@ -461,8 +461,8 @@ def test_spread_is_the_sample_std_with_a_bootstrap_interval_and_its_cells_say_so
     assert spread([0.5])["std"] == 0.0 and spread([0.5])["n"] == 1
     assert spread(seeds)["n"] == 8  # axis None: over every value
     entry = {"algo": "adv-sac", "train_alpha": 0.6, "seeds": [0, 1, 2, 3], "alphas": [0.5, 0.8],
-             "random": {"success_once": s}}
+             "episodes": 100, "device": "cpu", "random": {"success_once": s}}
     head, _, row = format_seed_table(entry).splitlines()
-    assert "sample std" in head and "bootstrap" in head
+    assert "4 seeds, 100 episodes per cell on cpu" in head and "sample std" in head and "bootstrap" in head
     lo, hi = round(100 * s["ci95_low"][0]), round(100 * s["ci95_high"][0])
     assert row.startswith(f"| random | 70% +- 26 ({lo}-{hi}) [40, 100] | 100% +- 0 (100-100) [100, 100]")

@@ -107,6 +107,7 @@ def test_evaluate_population_run_members_seed_spread_and_exploitability(tmp_path
     assert results[0]["adversary"]["return"] != results[1]["adversary"]["return"]
     (group,) = json.loads((tmp_path / "eval" / "t_seeds.json").read_text())
     assert group["seeds"] == [0, 1] and group["train_alpha"] == 0.5
+    assert group["episodes"] == 16 and group["device"] == results[0]["device"] == "cpu"  # what every cell is over
     for source in ("zero", "random", "adversary"):
         per_member = np.asarray([r[source]["return"] for r in results])
         np.testing.assert_allclose(group[source]["return"]["mean"], per_member.mean(0), rtol=1e-6)
