@@ -250,8 +250,7 @@ PRESETS = {
 
 # Per task and preset, values over the preset's ("sac" merged into the preset's "sac").
 TASK_PRESETS = {
-    # -|A|/2 for the claw's 9 joints, as brax
-    "DClawTurnFixed": {"cpu": dict(sac=dict(target_entropy=-4.5)), "rapid": dict(sac=dict(target_entropy=-4.5))},
+    "DClawTurnFixed": {name: dict(sac=dict(target_entropy=-4.5)) for name in ("cpu", "rapid")},  # -|A|/2 for 9 joints, as brax
     "DoubleArmPick": {
         "tiny": dict(num_envs=8, iterations=2, updates_per_rollout=16, buffer_capacity=8 * 50 * 8),
         # The paper's code: batch 512, lr 1e-4, polyak 0.95, 3 x 512 nets, gamma 0.98, HER k = 4, normalised

@@ -144,11 +144,16 @@ def format_spread(mean, std, lo, hi, percent: bool = True, ci=None) -> str:
     return f"{mean:.1f} +- {std:.1f}{interval} [{lo:.1f}, {hi:.1f}]"
 
 
+def spread_cell(s: dict, percent: bool = True) -> str:
+    """format_spread of a spread() dict of floats (its interval where it has one)."""
+    ci = (s["ci95_low"], s["ci95_high"]) if "ci95_low" in s else None
+    return format_spread(s["mean"], s["std"], s["min"], s["max"], percent, ci)
+
+
 def spread_cells(s: dict, percent: bool = True) -> list[str]:
-    """format_spread of every entry of a spread() dict of lists (one cell per alpha)."""
-    cis = zip(s["ci95_low"], s["ci95_high"]) if "ci95_low" in s else [None] * len(s["mean"])
-    return [format_spread(m, sd, lo, hi, percent, ci)
-            for m, sd, lo, hi, ci in zip(s["mean"], s["std"], s["min"], s["max"], cis)]
+    """spread_cell of every entry of a spread() dict of lists (one cell per alpha)."""
+    keys = [k for k in ("mean", "std", "min", "max", "ci95_low", "ci95_high") if k in s]
+    return [spread_cell({k: s[k][i] for k in keys}, percent) for i in range(len(s["mean"]))]
 
 
 def format_table(results: dict, metric: str = "success_once", row_names: dict | None = None) -> str:

@@ -134,8 +134,8 @@ def _categorical_bellman_loss(critic_params, target_critic_params, next_action, 
     next_probs = jax.nn.softmax(critic_apply(target_critic_params, batch.next_obs, next_action), axis=-1)
     lowest = jnp.argmin(jnp.sum(next_probs * support, axis=-1), axis=-1)  # [...]
     next_probs = jnp.take_along_axis(next_probs, lowest[..., None, None], axis=-2)[..., 0, :]  # [..., K]
-    returns = (cfg.reward_scale * batch.reward)[..., None] + batch.discount[..., None] * (
-        support - temperature * next_log_pi[..., None])
+    returns = critic_target((cfg.reward_scale * batch.reward)[..., None], batch.discount[..., None], support,
+                            next_log_pi[..., None], temperature)  # each atom's soft Bellman target [..., K]
     target = jax.lax.stop_gradient(categorical_projection(returns, next_probs, support))  # [..., K]
     logits = critic_apply(critic_params, batch.obs, batch.action)  # [..., n, K]
     cross_entropy = -jnp.sum(target[..., None, :] * jax.nn.log_softmax(logits, axis=-1), axis=-1)  # [..., n]

@@ -27,6 +27,9 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from advjax import checkpoint  # noqa: E402  (the project's config reader, after the path above)
 COMMON = ["--task", "DClawTurnFixed", "--algo", "adv-sac", "--alpha", "0.6", "--stop-at-target", "--no-save-buffer",
           "--quiet"]
 LR = ["--actor-lr", "1e-3", "--critic-lr", "1e-3", "--temperature-lr", "1e-3"]
@@ -81,15 +84,13 @@ def summarize(name: str, run_dir: str, returncode: int, wall: float, cmd: list[s
     try:
         with open(os.path.join(run_dir, "summary.json")) as f:
             summary = json.load(f)
-        with open(os.path.join(run_dir, "config.json")) as f:
-            config = json.load(f)
+        cfg, _ = checkpoint.read_config(run_dir)
         rows = [json.loads(line) for line in open(os.path.join(run_dir, "metrics.jsonl"))]
     except (OSError, ValueError) as e:
         return {**row, "error": f"no summary ({type(e).__name__}: {e}); see the log"}
-    cfg = config.get("config", config)
     checks = [r for r in rows if "time_to_target_s" in r]
     reached = [r for r in checks if r["time_to_target_s"] is not None]
-    per_iteration_updates = cfg.get("pro_rollouts", 1) * cfg.get("updates_per_rollout", 0)
+    per_iteration_updates = cfg.pro_rollouts * cfg.updates_per_rollout
     first = min(reached, key=lambda r: r["time_to_target_s"]) if reached else None
     best = {k.split("/", 1)[1]: max(r[k] for r in checks) for k in checks[0] if k.startswith("check/")} if checks else {}
     row.update(
@@ -101,7 +102,7 @@ def summarize(name: str, run_dir: str, returncode: int, wall: float, cmd: list[s
         train_s=round(summary.get("seconds", 0.0), 1), best_check=best,
         last_steps_per_s=rows[-1].get("steps_per_s") if rows else None,
         ended=("target" if summary.get("time_to_target_s") is not None else
-               "iterations" if summary.get("iteration") == cfg.get("iterations") else "time limit"),
+               "iterations" if summary.get("iteration") == cfg.iterations else "time limit"),
     )
     return row
 
