@@ -59,17 +59,10 @@ def executed_action(a_pro, a_adv, alpha: float) -> np.ndarray:
     return np.clip(np.asarray(a_pro, np.float64) + alpha * np.asarray(a_adv, np.float64), -1.0, 1.0)
 
 
-def _features(policy, obs) -> np.ndarray:
-    x = (np.asarray(obs, np.float32) - policy.obs_mean) / policy.obs_std
-    for k, b in policy.hidden:
-        x = np.maximum(x @ k + b, 0.0)
-    return x
-
-
 def sample_policy(policy, obs, rng: np.random.Generator) -> np.ndarray:
     """A sample of an exported tanh-Gaussian policy (`advjax.policy.NumpyPolicy`; its mean when the export has
     no log-std head)."""
-    x = _features(policy, obs)
+    x = policy.features(obs)
     mean = x @ policy.head[0] + policy.head[1]
     if policy.log_std_head is None:
         return np.tanh(mean)

@@ -57,13 +57,17 @@ class NumpyPolicy:
         self.head = (arrays["head_kernel"], arrays["head_bias"])
         self.log_std_head = (arrays["logstd_kernel"], arrays["logstd_bias"]) if "logstd_kernel" in arrays else None
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
+    def features(self, obs: np.ndarray) -> np.ndarray:
+        """The last hidden layer's output for obs (normalised and clipped as in training)."""
         x = (np.asarray(obs, np.float32) - self.obs_mean) / self.obs_std
         if self.obs_clip is not None:
             x = np.clip(x, -self.obs_clip, self.obs_clip)
         for k, b in self.hidden:
             x = np.maximum(x @ k + b, 0.0)
-        return np.tanh(x @ self.head[0] + self.head[1])
+        return x
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.tanh(self.features(obs) @ self.head[0] + self.head[1])
 
 
 def load_policy(path: str) -> NumpyPolicy:

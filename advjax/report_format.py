@@ -67,37 +67,25 @@ def format_summary(seed_groups: list, two_arms: list) -> str:
     return "\n".join(lines)
 
 
-def format_sim2sim_entry(entry: dict) -> str:
-    return format_robel(entry) if entry.get("model") == "robel" else format_sim2sim(entry)
-
-
-def format_sim2sim(entry: dict, metric: str = "success_once") -> str:
-    """A Markdown table: per source and alpha, the MuJoCo C and MJX numbers side by side."""
+def format_sim2sim_entry(entry: dict, metric: str = "success_once") -> str:
+    """A Markdown table: per source and alpha, the MuJoCo C numbers (ROBEL's model, or advjax's MJCF under the
+    entry's physics profile) next to the MJX evaluation's."""
     alphas, fmt = entry["alphas"], cell_format(metric)
-    lines = [f"| MuJoCo C ({entry['physics']}) vs MJX ({entry['mjx_physics']}) {metric}, "
-             f"{entry['episodes']} episodes | " + " | ".join(f"alpha={a:g}" for a in alphas) + " |",
-             "|---|" + "---|" * len(alphas)]
+    robel = entry.get("model") == "robel"
+    if robel:
+        head, c_key, c_label = (f"ROBEL's model (MuJoCo C, {entry['episodes']} ep.) vs MJX ({entry['mjx_physics']}, "
+                                f"{entry['mjx_episodes']} ep.) {metric}"), "robel", "ROBEL"
+    else:
+        head, c_key, c_label = (f"MuJoCo C ({entry['physics']}) vs MJX ({entry['mjx_physics']}) {metric}, "
+                                f"{entry['episodes']} episodes"), "mujoco_c", "C"
+    lines = [f"| {head} | " + " | ".join(f"alpha={a:g}" for a in alphas) + " |", "|---|" + "---|" * len(alphas)]
     for source in TABLE_SOURCES:
         if source in entry:
             d = entry[source][metric]
-            lines.append(f"| {source} | " + " | ".join(f"C {fmt(c)} / MJX {fmt(m)}"
-                                                        for c, m in zip(d["mujoco_c"], d["mjx"])) + " |")
-    return "\n".join(lines)
-
-
-def format_robel(entry: dict, metric: str = "success_once") -> str:
-    """A Markdown table: per source and alpha, ROBEL's model next to the MJX evaluation."""
-    alphas, fmt = entry["alphas"], cell_format(metric)
-    lines = [f"| ROBEL's model (MuJoCo C, {entry['episodes']} ep.) vs MJX ({entry['mjx_physics']}, "
-             f"{entry['mjx_episodes']} ep.) {metric} | " + " | ".join(f"alpha={a:g}" for a in alphas) + " |",
-             "|---|" + "---|" * len(alphas)]
-    for source in TABLE_SOURCES:
-        if source in entry:
-            d = entry[source][metric]
-            note = " (one trajectory)" if source == Source.ZERO else ""
-            lines.append(f"| {source}{note} | " + " | ".join(f"ROBEL {fmt(c)} / MJX {fmt(m)}"
-                                                             for c, m in zip(d["robel"], d["mjx"])) + " |")
-    if entry.get("mean_abs_diff") is not None:
+            note = " (one trajectory)" if robel and source == Source.ZERO else ""
+            lines.append(f"| {source}{note} | " + " | ".join(f"{c_label} {fmt(c)} / MJX {fmt(m)}"
+                                                             for c, m in zip(d[c_key], d["mjx"])) + " |")
+    if robel and entry.get("mean_abs_diff") is not None:
         lines.append(f"\nmean |ROBEL - MJX| over the disturbed cells: {entry['mean_abs_diff']:.1f} points")
     return "\n".join(lines)
 

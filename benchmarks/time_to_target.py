@@ -48,6 +48,10 @@ VARIANTS = {
     "wide": ["--preset", "rapid", "--critic-hidden", "1024,1024"],
     "simultaneous": ["--preset", "rapid", "--schedule", "simultaneous"],
     "upr2x": ["--preset", "rapid", "--updates-per-rollout", "8192"],
+    "upr1k": ["--preset", "rapid", "--updates-per-rollout", "1024"],  # a quarter of the updates per rollout
+    # FastSAC's proportions: 2048 envs, 256 updates of batch 16,384 per 40-step rollout (~50 replays per step)
+    "upr256-b16k": ["--preset", "rapid", "--updates-per-rollout", "256", "--batch-size", "16384"],
+    "envs4096-upr1k": ["--preset", "rapid", "--num-envs", "4096", "--updates-per-rollout", "1024"],
 }
 
 

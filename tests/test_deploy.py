@@ -277,6 +277,11 @@ def test_disturbance_is_injected_as_in_training(exports):
     assert not np.allclose(s1, s2) and np.all(np.abs(s1) <= 1)
     adv.log_std_head = None  # an old export: sampling falls back to the mean
     np.testing.assert_allclose(task.sample_policy(adv, obs, np.random.default_rng(0)), adv(obs), atol=1e-6)
+    far = 50.0 * obs
+    unclipped = adv(far)
+    adv.obs_clip = 0.5  # an export with a clipped input: sampling sees the clipped input, as the mean does
+    assert not np.allclose(adv(far), unclipped, atol=1e-3)
+    np.testing.assert_allclose(task.sample_policy(adv, far, np.random.default_rng(0)), adv(far), atol=1e-6)
     with pytest.raises(ValueError):
         task.Disturbance("adversary", 0.5)
     with pytest.raises(ValueError):

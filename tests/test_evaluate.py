@@ -422,7 +422,7 @@ def test_sim2sim_robel_runs_each_cell_next_to_the_table(tmp_path, monkeypatch):
     assert entry["random"]["mean_return"] == {"robel": [-0.5, -0.4], "mjx": [-1.0, -2.0]}
     assert entry["mean_abs_diff"] == pytest.approx(100 * abs(0.4 - 0.4))  # only the disturbed cell at 0.2
     assert entry["episodes"] == 5 and entry["mjx_episodes"] == 9 and entry["policy"] == pro_npz
-    table = report_format.format_robel(entry)
+    table = report_format.format_sim2sim_entry(entry)
     assert "| zero (one trajectory) | ROBEL 100% / MJX 100% | ROBEL 100% / MJX 40% |" in table
     assert "MuJoCo C, 5 ep.) vs MJX (fast, 9 ep.)" in table
 
