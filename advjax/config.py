@@ -128,6 +128,9 @@ class TrainConfig:
     normalize_obs: bool = False  # normalise each agent's observations with running statistics (ObsStats)
     schedule: str = Schedule.ALTERNATING  # "alternating" (Algorithm 1) or "simultaneous" (both update every rollout)
     her_k: int = 4  # HER "future" relabelled goals per original for goal-conditioned tasks (0: no relabelling)
+    # The same for the adversary's batches (None: her_k). 0 trains the adversary only on the episode's own goal,
+    # the one it is meant to keep the protagonist from; relabelled goals are ones the object did reach.
+    adversary_her_k: int | None = None
     # Interleaved updates: every update_every env steps of all envs, the rollout's steps so far are stored and the
     # learning agent(s) take updates_per_rollout * update_every / episode_length updates; 0: all updates after
     # the rollout. Episodes (and so phase boundaries) stay whole; needs one-step targets and a non-goal task.
@@ -160,6 +163,8 @@ class TrainConfig:
         check(self.schedule in SCHEDULES,
               f"unknown schedule {self.schedule!r}; choose one of {', '.join(SCHEDULES)}")
         check(self.her_k >= 0, f"her_k must be >= 0, got {self.her_k}")
+        check(self.adversary_her_k is None or self.adversary_her_k >= 0,
+              f"adversary_her_k must be >= 0 or None, got {self.adversary_her_k}")
         check(math.isfinite(self.target_alpha) and self.target_alpha >= 0,
               f"target_alpha must be a finite number >= 0, got {self.target_alpha}")
         for name in ("target_noise_success", "target_adversary_success"):

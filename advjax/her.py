@@ -124,9 +124,11 @@ def sample(buf: EpisodeBuffer, key: jax.Array, batch_size: int, relabel_prob: fl
 def her_replay(env, cfg, size, batch_split=lambda tree: tree) -> Replay:
     """HER's episode buffer as the run's replay: `cfg.buffer_capacity // episode_length` episode slots, the
     goals kept apart from the observations (the env's `split_goal` / `join_goal` know its layout), samples
-    relabelled with `cfg.her_k` future goals per original. `size`: advjax.acting.sizes of the run."""
+    relabelled with `cfg.her_k` future goals per original (the adversary's with `cfg.adversary_her_k` where set).
+    `size`: advjax.acting.sizes of the run."""
     T, B = env.episode_length, cfg.num_envs
-    relabel_prob = relabel_probability(cfg.her_k)
+    adversary_k = cfg.her_k if cfg.adversary_her_k is None else cfg.adversary_her_k
+    relabel_prob = {Role.PRO: relabel_probability(cfg.her_k), Role.ADV: relabel_probability(adversary_k)}
 
     def slots() -> int:
         n = cfg.buffer_capacity // T
@@ -154,7 +156,7 @@ def her_replay(env, cfg, size, batch_split=lambda tree: tree) -> Replay:
 
     def sample_for(buf: EpisodeBuffer, key: jax.Array, learner) -> Transition:
         agent = cfg.protagonist if learner == Role.PRO else cfg.adversary
-        batch = sample(buf, key, agent.batch_size, relabel_prob, env.compute_reward, agent.gamma, learner,
+        batch = sample(buf, key, agent.batch_size, relabel_prob[learner], env.compute_reward, agent.gamma, learner,
                        env.join_goal)
         if learner == Role.ADV and cfg.adversary_objective == Objective.LITERAL:  # the critic keeps r
             batch = batch.replace(reward=-batch.reward)

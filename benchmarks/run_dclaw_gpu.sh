@@ -13,6 +13,7 @@
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh updates # SAC updates and brax: scan unroll 1 and 4, CUDA graphs
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh recipe  # time to target of recipe variants, WAVES of concurrent runs
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh ttt     # time to target alone on the card: RECIPE (+EXTRA), 5 seeds of it, gpu
+#   OUT=dir bash benchmarks/run_dclaw_gpu.sh seeds   # SEEDS-seed populations per method, PRESET (+EXTRA), equal budgets; Table I
 # Environment: ALGOS (default "adv-sac sac"), TRAIN_LIMIT seconds per run (default 140), EVAL=0 skips evaluation,
 # SEEDS (default 3), PICK_ITERATIONS (default: the preset's).
 set -u -o pipefail
@@ -134,6 +135,19 @@ if [ "$1" = ttt ] || [ "${2:-}" = ttt ]; then  # one run at a time, cold compila
     python3 benchmarks/time_to_target.py --variants $variant --extra "$extra" --seeds $seeds --time-limit $limit \
       --kill-after 60 --out "$OUT/ttt_$tag" 2>&1 | log ttt
   done
+fi
+if [ "$1" = seeds ] || [ "${2:-}" = seeds ]; then  # equal budgets: SEEDS-member populations of PRESET (+EXTRA), Table I
+  for algo in ${ALGOS:-adv-sac sac}; do
+    timeout $((TRAIN_LIMIT + 120)) python3 train.py --task DClawTurnFixed --algo $algo --alpha 0.6 --seeds ${SEEDS:-5} \
+      --preset ${PRESET:-rapid} ${EXTRA:-} --no-save-buffer --out "runs/seeds-$algo" --time-limit "$TRAIN_LIMIT" 2>&1 | log seeds
+    tar czf "$OUT/seeds_runs.tgz" runs/seeds-*/config.json runs/seeds-*/metrics.jsonl runs/seeds-*/members 2>/dev/null
+  done
+  # each Adv-SAC protagonist against its own adversary; then all ten against Adv-SAC seed 0's (SAC's "other method")
+  timeout 200 python3 evaluate.py runs/seeds-adv-sac runs/seeds-sac --episodes 100 --alphas 0,0.05,0.5,0.8,1.0 \
+    --out "$OUT/table1_own.json" 2>&1 | log seeds
+  ADV=$(ls -d runs/seeds-adv-sac/members/*-s0 | head -1)/policy_adversary.npz
+  timeout 200 python3 evaluate.py runs/seeds-adv-sac runs/seeds-sac --adversary-from "$ADV" --episodes 100 \
+    --sources adversary --alphas 0.5,0.8,1.0 --out "$OUT/table1_common.json" 2>&1 | log seeds
 fi
 if [ "$1" = contacts ] || [ "${2:-}" = contacts ]; then  # raw D'Claw env steps/s: the 12-pair model (a HEAD tree in .prev) against the new pairs
   for b in ${BATCHES:-8192 1024 32768}; do

@@ -118,3 +118,41 @@ def test_adversary_sees_its_own_stored_observations_with_the_same_goal():
     # Without stored adversary observations it falls back to the protagonist's.
     plain = her.sample(base, key, 256, 0.8, compute_reward, 0.98, "adv")
     np.testing.assert_array_equal(np.asarray(plain.obs), np.asarray(pro.obs))
+
+
+class _GoalEnv:
+    """What her_replay asks of an env: the episode length, the goal layout and the reward."""
+
+    episode_length = 4
+    compute_reward = staticmethod(compute_reward)
+
+    @staticmethod
+    def split_goal(x):
+        return x[..., :1], x[..., 1:]
+
+    @staticmethod
+    def join_goal(obs, goal):
+        return her.append_goal(obs, goal)
+
+
+def test_adversary_her_k_sets_the_adversarys_relabelling_apart():
+    from advjax.acting import Sizes
+    from advjax.config import TrainConfig
+    from advjax.types import Role
+    size = Sizes(obs=4, pro_action=2, adv_action=2, adv_obs=4, own_adv_obs=False, goal=3)
+    buf = filled(5, 4, 5)
+    key = jax.random.key(2)
+    for adv_k, relabels in ((0, False), (None, True)):
+        cfg = TrainConfig(num_envs=2, buffer_capacity=400, her_k=4, adversary_her_k=adv_k)
+        replay = her.her_replay(_GoalEnv, cfg, size)
+        pro, adv = replay.sample(buf, key, Role.PRO), replay.sample(buf, key, Role.ADV)
+        desired = np.asarray(buf.data.desired_goal[:, 0])  # [5, 3] one goal per episode
+        episode = np.asarray(pro.obs[:, 0]) // 100
+        pro_goal, adv_goal = np.asarray(pro.obs[:, 1:]), np.asarray(adv.obs[:, 1:])
+        assert not np.all(pro_goal == desired[episode.astype(int)])  # the protagonist's goals are relabelled
+        own = np.all(adv_goal == desired[(np.asarray(adv.obs[:, 0]) // 100).astype(int)], axis=-1)
+        assert own.all() != relabels, own.mean()
+        if not relabels:  # only the stored goal: the adversary's reward is the episode's own outcome
+            np.testing.assert_array_equal(np.asarray(adv.reward), 1.0)  # no stored episode reaches its goal
+    with pytest.raises(ValueError, match="adversary_her_k"):
+        TrainConfig(adversary_her_k=-1)
