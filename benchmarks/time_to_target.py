@@ -58,6 +58,8 @@ VARIANTS = {
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--variants", nargs="+", default=["base"], help=f"names among {', '.join(VARIANTS)}")
+    p.add_argument("--best-of", metavar="DIR",
+                   help="run, instead of --variants, the best recipe variant of an earlier summary (DIR/summary.json)")
     p.add_argument("--extra", default="", help="more train.py flags for every variant (one string)")
     p.add_argument("--seeds", type=int, default=1, help="train this many seeds of each variant as one population")
     p.add_argument("--parallel", type=int, default=1, help="runs at once on the device")
@@ -111,6 +113,22 @@ def summarize(name: str, run_dir: str, returncode: int, wall: float, cmd: list[s
     return row
 
 
+def best_variant(rows: list[dict], baseline: str = "gpu") -> str:
+    """The variant of `rows` (summarize's) that reached the bar in the fewest env steps; where none did, the one
+    whose weaker check came closest to its part of the bar (noise 95 %, adversary 60 %). The baseline is
+    skipped; rows without a result are skipped."""
+    candidates = [r for r in rows if "error" not in r and r["variant"] != baseline]
+    if not candidates:
+        raise ValueError("no finished recipe variant in the summary")
+
+    def score(r):
+        if r["env_steps_at_target"] is not None:
+            return (0, r["env_steps_at_target"])
+        best = r["best_check"]
+        return (1, -min(best.get("noise", 0.0) / 0.95, best.get("adversary", 0.0) / 0.6))
+    return min(candidates, key=score)["variant"]
+
+
 def write_summary(out: str, rows: list[dict]) -> None:
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(rows, f, indent=1)
@@ -133,6 +151,14 @@ def write_summary(out: str, rows: list[dict]) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.best_of:
+        try:
+            with open(os.path.join(args.best_of, "summary.json")) as f:
+                args.variants = [best_variant(json.load(f))]
+        except (OSError, ValueError) as e:
+            print(f"error: cannot pick from {args.best_of}: {e}", file=sys.stderr)
+            return 2
+        print(f"best of {args.best_of}: {args.variants[0]}", flush=True)
     unknown = [v for v in args.variants if v not in VARIANTS]
     if unknown:
         print(f"error: unknown variant(s) {', '.join(unknown)}; choose among {', '.join(VARIANTS)}", file=sys.stderr)

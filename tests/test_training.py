@@ -352,6 +352,21 @@ def test_population_time_to_target_is_when_the_last_member_got_there():
     assert train_cli.run_summary(rows[:2], [(0.6, 0), (0.6, 1)], 2, 50, 5.0, 8)["time_to_target_s"] is None
 
 
+def test_the_best_recipe_variant_is_the_one_closest_to_the_bar(tmp_path):
+    from benchmarks import time_to_target as ttt
+
+    def row(name, steps=None, noise=0.0, adversary=0.0):
+        return {"variant": name, "env_steps_at_target": steps, "best_check": {"noise": noise, "adversary": adversary}}
+    rows = [row("gpu", 10), row("a", noise=1.0, adversary=0.3), row("b", noise=0.6, adversary=0.55),
+            {"variant": "c", "error": "no summary"}]
+    assert ttt.best_variant(rows) == "b"  # min(0.6/0.95, 0.55/0.6) beats min(1.0/0.95, 0.3/0.6); gpu is the baseline
+    assert ttt.best_variant(rows + [row("d", 900), row("e", 800)]) == "e"  # reached: fewest env steps
+    with pytest.raises(ValueError):
+        ttt.best_variant(rows[:1])
+    (tmp_path / "summary.json").write_text(json.dumps(rows[:1]))
+    assert ttt.main(["--best-of", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+
+
 @pytest.mark.slow
 def test_one_exploiter_serves_several_protagonists_with_one_compile(learned):
     from advjax.exploit import ExploitBudget, Exploiter, exploitability
