@@ -21,6 +21,10 @@ from advjax.acting import episode_summary, make_acting
 TABLE_ALPHAS = (0.0, 0.05, 0.5, 0.8, 1.0)
 
 
+# Per-step records of D'Claw episodes: the valve angle (rad, from 0 at reset) and its distance to the target.
+TRACES = ("valve_angle", "valve_error")
+
+
 def make_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = False):
     """(pro_params, adv_params, obs_stats, alphas [A], key, source) -> dict of [A, episodes] arrays."""
     rollout = make_acting(env, cfg, episodes).rollout
@@ -31,6 +35,8 @@ def make_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = Fals
         out = episode_summary(r)
         if "valve_angle" in r.metrics:
             out["valve_angle"] = r.metrics["valve_angle"].T  # [episodes, T]
+            # |wrapped distance to the target| (rad), whichever way the valve turns: D'Claw's points = 1 - d / pi
+            out["valve_error"] = (jnp.pi * (1.0 - r.metrics["points"])).T  # [episodes, T]
         return out
 
     def evaluate(pro_params, adv_params, obs_stats, alphas, key, source):
@@ -42,20 +48,22 @@ def make_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = Fals
 def evaluate_policies(evaluator, pro_params, adv_params, obs_stats, alphas, sources, seed=0,
                       traces: bool = False) -> dict:
     """Per source and alpha: the mean of each per-episode result and the return's standard deviation, as
-    plain Python lists. With `traces`, also the valve angle's per-step mean, std, min and max over episodes."""
+    plain Python lists. With `traces`, also per step the mean, std, min and max over episodes of the valve
+    angle and of its distance to the target."""
     key = jax.random.key(seed)
     # The alphas as given, not as float32 rounds them; the device that ran the episodes (e.g. "cpu", "NVIDIA H100").
     out = {"alphas": [float(a) for a in alphas], "device": jax.devices()[0].device_kind}
     alphas = jnp.asarray(alphas, jnp.float32)
     for source in sources:
         res = jax.device_get(evaluator(pro_params, adv_params, obs_stats, alphas, key, source))
-        out[source] = {k: np.asarray(v).mean(axis=1).tolist() for k, v in res.items() if k != "valve_angle"}
+        out[source] = {k: np.asarray(v).mean(axis=1).tolist() for k, v in res.items() if k not in TRACES}
         out[source]["return_std"] = np.asarray(res["return"]).std(axis=1).tolist()
         out[source]["episodes"] = int(np.asarray(res["return"]).shape[1])
-        if traces and "valve_angle" in res:
-            angle = np.asarray(res["valve_angle"])  # [A, episodes, T]
-            out[source]["valve_angle"] = {stat: getattr(np, stat)(angle, axis=1).tolist()
-                                          for stat in ("mean", "std", "min", "max")}
+        for name in TRACES if traces else ():
+            if name in res:
+                trace = np.asarray(res[name])  # [A, episodes, T]
+                out[source][name] = {stat: getattr(np, stat)(trace, axis=1).tolist()
+                                     for stat in ("mean", "std", "min", "max")}
     return out
 
 
@@ -252,6 +260,16 @@ def aggregate_seeds(results: list, metrics=("success_once", "success_final", "re
                     entry[source][metric] = spread([m[source][metric] for m in members], axis=0)  # per alpha
         out.append(entry)
     return out
+
+
+def aggregate_valve_angles(valves: list) -> list:
+    """Fig. 5 over training seeds: aggregate_seeds of each policy's mean distance-to-target curve (radians, one
+    value per step of the first alpha; the angle itself would average valves turned either way), so that per
+    group and source `valve_error` holds the spread over seeds per step."""
+    curves = [{**res, **{s: {"valve_error": res[s]["valve_error"]["mean"][0], "episodes": res[s].get("episodes")}
+                         for s in ("zero", "random", "adversary") if "valve_error" in res.get(s, {})}}
+              for res in valves]
+    return aggregate_seeds(curves, metrics=("valve_error",))
 
 
 def format_seed_table(entry: dict, metric: str = "success_once") -> str:

@@ -106,6 +106,36 @@ def valve_angle_figure(results: list[dict], path: str) -> None:
     plt.close(fig)
 
 
+def valve_angle_seeds_figure(groups: list[dict], path: str) -> None:
+    """Fig. 5 over training seeds: per group (advjax.evaluation.aggregate_valve_angles) and disturbance the
+    mean over seeds of each policy's mean distance from valve to target against time (the valve may turn either
+    way to reach it), the band the 95 % bootstrap interval of that mean, dotted lines the lowest and highest seed."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    deg = lambda xs: [math.degrees(v) for v in xs]  # noqa: E731
+    for g in groups:
+        for source, style in (("random", "-"), ("adversary", "--"), ("zero", ":")):
+            if "valve_error" not in g.get(source, {}):
+                continue
+            s = g[source]["valve_error"]
+            steps = range(1, len(s["mean"]) + 1)
+            ax.plot(steps, deg(s["mean"]), style, label=f"{_label(g)} ({len(g['seeds'])} seeds), {source}")
+            color = ax.lines[-1].get_color()
+            ax.fill_between(steps, deg(s["ci95_low"]), deg(s["ci95_high"]), alpha=0.15, color=color)
+            for bound in ("min", "max"):
+                ax.plot(steps, deg(s[bound]), linestyle=":", linewidth=0.8, color=color)
+    ax.axhline(math.degrees(0.1), color="red", linestyle=":", label="success (< 0.1 rad)")
+    ax.set_xlabel("time step")
+    ax.set_ylabel("|valve - target| (deg), mean over seeds")
+    ax.set_title(f"distance to the target at alpha = {groups[0]['alphas'][0]:g}: band = 95 % bootstrap interval "
+                 "over seeds, dotted = lowest and highest seed", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def mismatch_figure(results: list[dict], path: str, metric: str = "success_once") -> None:
     """Per policy: the metric against each parameter's scale (all others at 1), and a heat map of the first
     two parameters scaled jointly when the task has two or more."""

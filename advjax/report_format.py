@@ -8,7 +8,7 @@ import os
 import sys
 
 from advjax import plots
-from advjax.evaluation import aggregate_seeds, cell_format, format_seed_table, format_table
+from advjax.evaluation import aggregate_seeds, aggregate_valve_angles, cell_format, format_seed_table, format_table
 from advjax.exploit import format_exploit_table
 from advjax.reports import TWO_ARM_ALPHA, TWO_ARM_NAMES, TWO_ARM_TASK
 from advjax.runs import short_name
@@ -129,11 +129,14 @@ def write_tables(out: str, results: list, seed_groups: list, two_arms: list) -> 
 def write_figures(out_dir: str, sweeps: list, valves: list, mismatches: list, two_arms: list = ()) -> None:
     """sweep.json + fig4_alpha_sweep.png, valve_angle.json + fig5_valve_angle.png, mismatch.json +
     mismatch.png, two_arm.json + fig6_two_arm.png (each when computed); sweep_seeds.json +
-    fig4_alpha_sweep_seeds.png when the sweep holds several training seeds of one method and budget."""
+    fig4_alpha_sweep_seeds.png and valve_angle_seeds.json + fig5_valve_angle_seeds.png when the sweep or the
+    valve curves hold several training seeds of one method and budget."""
     for name, data, figure, png in (
         ("sweep", sweeps, plots.alpha_sweep_figure, "fig4_alpha_sweep.png"),
         ("sweep_seeds", aggregate_seeds(sweeps), plots.alpha_sweep_seeds_figure, "fig4_alpha_sweep_seeds.png"),
         ("valve_angle", valves, plots.valve_angle_figure, "fig5_valve_angle.png"),
+        ("valve_angle_seeds", aggregate_valve_angles(valves), plots.valve_angle_seeds_figure,
+         "fig5_valve_angle_seeds.png"),
         ("mismatch", mismatches, plots.mismatch_figure, "mismatch.png"),
         ("two_arm", list(two_arms), plots.two_arm_figure, "fig6_two_arm.png"),
     ):

@@ -308,6 +308,7 @@ def _fake_evaluator(calls):
         a = np.asarray(alphas)[:, None] * np.ones((1, 4))  # [A, episodes]: every episode's return is alpha
         out = {"return": a, "success_once": (a < 0.6).astype(float), "success_final": (a < 0.3).astype(float)}
         out["valve_angle"] = np.ones((len(alphas), 4, 3)) * np.arange(3)  # [A, episodes, T]
+        out["valve_error"] = np.ones((len(alphas), 4, 3)) * np.arange(3)[::-1]
         return out
 
     return ev
@@ -340,7 +341,8 @@ def test_table_sweep_and_valve_reports_evaluate_their_sources_and_amplitudes():
     assert sweep["adversary"]["success_once"] == [1.0, 0.0] and sweep["run"] == "runs/p"
     valve = reports.valve_curves(_fake_evaluator([]), p, 0.8, seed=1)
     assert valve["alphas"] == [0.8] and valve["zero"]["valve_angle"]["mean"] == [[0.0, 1.0, 2.0]]
-    assert "valve_angle" not in res["zero"]  # only the valve report keeps the traces
+    assert valve["zero"]["valve_error"]["max"] == [[2.0, 1.0, 0.0]]
+    assert "valve_angle" not in res["zero"] and "valve_error" not in res["zero"]  # only the valve report keeps traces
     # Without an adversary, the protagonist's params fill the unused slot.
     calls.clear()
     reports.table(_fake_evaluator(calls), _pairing(None, sources=("zero",)), [0.0], seed=1)
@@ -466,3 +468,33 @@ def test_spread_is_the_sample_std_with_a_bootstrap_interval_and_its_cells_say_so
     assert "4 seeds, 100 episodes per cell on cpu" in head and "sample std" in head and "bootstrap" in head
     lo, hi = round(100 * s["ci95_low"][0]), round(100 * s["ci95_high"][0])
     assert row.startswith(f"| random | 70% +- 26 ({lo}-{hi}) [40, 100] | 100% +- 0 (100-100) [100, 100]")
+
+
+def test_valve_curves_over_seeds_average_the_distance_to_the_target(tmp_path):
+    import math
+
+    import numpy as np
+
+    from advjax.evaluation import aggregate_valve_angles
+    from envs import dclaw
+
+    def valve(seed, error, algo="adv-sac"):
+        trace = {"mean": [error], "std": [[0.0] * 3], "min": [error], "max": [error]}
+        return {"run": f"r{seed}", "task": "DClawTurnFixed", "algo": algo, "train_alpha": 0.6, "env_steps": 10,
+                "seed": seed, "alphas": [0.8], "random": {"valve_error": trace, "valve_angle": trace, "episodes": 4}}
+    # Two seeds turning opposite ways are equally far from the target: their mean distance is what is plotted.
+    groups = aggregate_valve_angles([valve(0, [3.0, 2.0, 0.0]), valve(1, [3.0, 1.0, 0.5]), valve(2, [1.0] * 3, "sac")])
+    assert len(groups) == 1 and groups[0]["seeds"] == [0, 1]  # one seed of SAC makes no group
+    s = groups[0]["random"]["valve_error"]
+    np.testing.assert_allclose(s["mean"], [3.0, 1.5, 0.25])
+    np.testing.assert_allclose(s["min"], [3.0, 1.0, 0.0]) and np.testing.assert_allclose(s["max"], [3.0, 2.0, 0.5])
+    report_format.write_figures(str(tmp_path), [], [valve(0, [3.0, 2.0, 0.0]), valve(1, [3.0, 1.0, 0.5])], [])
+    assert json.load(open(tmp_path / "valve_angle_seeds.json"))[0]["seeds"] == [0, 1]
+    with open(tmp_path / "fig5_valve_angle_seeds.png", "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    # The evaluator's distance, pi * (1 - points), is the wrapped |target - valve| either way round.
+    valves = np.array([0.0, 1.0, math.pi - 0.05, math.pi + 0.05, -math.pi + 0.2, 2.5 * math.pi])
+    m = dclaw.task_metrics(np.zeros((6, 9)), np.zeros((6, 9)), valves, np.zeros(6, bool), math.pi, 0.1,
+                           -np.ones(9), np.ones(9), xp=np)
+    np.testing.assert_allclose(math.pi * (1 - m["points"]), [math.pi, math.pi - 1, 0.05, 0.05, 0.2, 0.5 * math.pi],
+                               atol=1e-5)
