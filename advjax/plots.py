@@ -127,8 +127,8 @@ def valve_angle_seeds_figure(groups: list[dict], path: str) -> None:
     ax.axhline(math.degrees(0.1), color="red", linestyle=":", label="success (< 0.1 rad)")
     ax.set_xlabel("time step")
     ax.set_ylabel("|valve - target| (deg), mean over seeds")
-    ax.set_title(f"distance to the target at alpha = {groups[0]['alphas'][0]:g}: band = 95 % bootstrap interval "
-                 "over seeds, dotted = lowest and highest seed", fontsize=9)
+    ax.set_title(f"distance to the target at alpha = {groups[0]['alphas'][0]:g}\n(band: 95 % bootstrap interval "
+                 "over seeds; dotted: the lowest and highest seed)", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
