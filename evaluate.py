@@ -21,7 +21,7 @@ import types
 from advjax import cli, compile_cache, report_format, reports, runs
 from advjax.cli import UsageError
 from advjax.compile_cache import NO_CACHE_HELP
-from advjax.evaluation import TABLE_ALPHAS, aggregate_seeds
+from advjax.evaluation import TABLE_ALPHAS, aggregate_seeds, device_name
 from advjax.exploit import ExploitBudget
 from advjax.types import SOURCES, Source
 from envs import robel
@@ -241,6 +241,7 @@ def run(opts: EvalOptions) -> None:
     if opts.adversary_from:
         shared_adv = runs.load(opts.adversary_from)
         shared_adv = shared_adv.adversary or shared_adv
+    print(f"evaluating on {device_name()}", flush=True)
     compiled, done, seed_groups = reports.Compiled(opts.episodes), Collected(), []
     for pro in [pol for path in opts.runs for pol in runs.load_all(path)]:
         p = reports.pair(pro, shared_adv or pro.adversary, opts.sources, opts.deterministic_adversary, compiled)

@@ -21,6 +21,13 @@ from advjax.acting import episode_summary, make_acting
 TABLE_ALPHAS = (0.0, 0.05, 0.5, 0.8, 1.0)
 
 
+def device_name() -> str:
+    """The accelerator this process computes on, as logs and results name it (e.g. "NVIDIA H100 80GB HBM3",
+    "cpu"), with the count where there are several."""
+    devices = jax.devices()
+    return devices[0].device_kind + (f" x{len(devices)}" if len(devices) > 1 else "")
+
+
 # Per-step records of D'Claw episodes: the valve angle (rad, from 0 at reset) and its distance to the target.
 TRACES = ("valve_angle", "valve_error")
 

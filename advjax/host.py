@@ -23,7 +23,7 @@ import envs
 from advjax import checkpoint, training
 from advjax.cli import UsageError
 from advjax.config import RunOptions, TrainConfig, budget
-from advjax.evaluation import evaluate_run_state, format_table, make_target_check, target_met
+from advjax.evaluation import device_name, evaluate_run_state, format_table, make_target_check, target_met
 from advjax.host_format import final_line, format_check_line, format_line, format_population_line, seconds_or_never
 from advjax.population import make_population, member, member_keys, member_name
 from advjax.sharding import make_mesh, shard_train_state
@@ -195,7 +195,7 @@ def start(env, cfg: TrainConfig, opts: RunOptions, ckpts, mesh, primary: bool, i
         how = f"population of {len(members)} (alpha, seed): {', '.join(member_name(*m) for m in members)}"
     log(f"{cfg.task} {cfg.algo} {how}, {cfg.schedule}: {cfg.iterations} iterations, {b['pro_env_steps']:,} "
         f"protagonist and {b['adv_env_steps']:,} adversary env steps, {b['pro_updates']:,}+"
-        f"{b['adv_updates']:,} updates{' per member' if members else ''}, into {run_dir}")
+        f"{b['adv_updates']:,} updates{' per member' if members else ''}, into {run_dir}, on {device_name()}")
     t0 = time.perf_counter()
     ts = jax.block_until_ready(jax.jit(warmup, donate_argnums=0)(ts))
     log(f"warmup: {first(ts.env_steps):,} random env steps{' per member' if members else ''} in "
@@ -350,7 +350,7 @@ def run_summary(history, members, iteration, env_steps, seconds, check_episodes)
                      **{k.split("/", 1)[1] + "_success": v for k, v in last.items() if k.startswith("check/")}})
     times = [r["time_to_target_s"] for r in rows]
     return {"iteration": iteration, "env_steps": env_steps, "seconds": seconds, "check_episodes": check_episodes,
-            "time_to_target_s": max(times) if None not in times else None, "members": rows}
+            "time_to_target_s": max(times) if None not in times else None, "members": rows, "device": device_name()}
 
 
 def run(cfg: TrainConfig, opts: RunOptions, log=print) -> dict:

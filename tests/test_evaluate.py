@@ -34,6 +34,8 @@ def test_table_sweep_and_figures_hold_the_conditions(tiny_run, tmp_path, capsys)
     args = [tiny_run, policy, "--adversary-from", tiny_run, "--episodes", "8", "--sweep", "--valve-alpha", "0.8",
             "--out", out]
     assert evaluate.main(args) == 0
+    import jax
+    assert capsys.readouterr().out.startswith(f"evaluating on {jax.devices()[0].device_kind}\n")
     table = json.load(open(out))
     assert [r["run"] for r in table] == [tiny_run, policy]
     for r in table:

@@ -498,9 +498,13 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
             "--quiet", "--target-episodes", "8"]
     assert train_cli.main(args) == 0
     # The final line: the undisturbed read of the last check, the time to target, the run, what to do next.
-    out = capsys.readouterr().out.strip().splitlines()[-1:]
+    printed = capsys.readouterr().out.strip().splitlines()
+    out = printed[-1:]
     summary = json.loads(open(os.path.join(d, "summary.json")).read())
     (only,) = summary["members"]
+    # The log starts with the device it ran on (a GPU's card name), and summary.json keeps it.
+    device = jax.devices()[0].device_kind
+    assert printed[0].endswith(f"into {d}, on {device}") and summary["device"] == device
     assert len(out) == 1 and out[0].startswith(f"trained to iteration 2 ({summary['env_steps']:,} env steps)")
     assert f"success {100 * only['undisturbed_success']:.0f}% under uniform noise at alpha 0.05 (8 episodes)" in out[0]
     assert f"time to target {train_cli.seconds_or_never(summary['time_to_target_s'])}" in out[0]
