@@ -16,8 +16,9 @@ import numpy as np
 
 from advjax.acting import episode_summary, make_acting
 
-# The paper's Table I amplitudes and 0.05, the undisturbed read: with a deterministic reset and policy, alpha 0
-# is one trajectory repeated, while noise this small gives independent episodes that all but undisturbed.
+# The paper's Table I amplitudes and 0.05, the undisturbed read: with a deterministic reset and policy, alpha 0's
+# episodes are copies of one trajectory that differ only by rounding that depends on their row in the batch
+# (benchmarks/batch_rounding.py), while noise this small gives independent episodes that are all but undisturbed.
 TABLE_ALPHAS = (0.0, 0.05, 0.5, 0.8, 1.0)
 
 
