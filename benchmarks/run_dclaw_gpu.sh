@@ -145,7 +145,7 @@ if [ "$1" = seeds ] || [ "${2:-}" = seeds ]; then  # equal budgets: SEEDS-member
       --preset ${PRESET:-rapid} ${EXTRA:-} --no-save-buffer --out "runs/seeds-$algo" --time-limit "$TRAIN_LIMIT" 2>&1 | log seeds
     tar czf "$OUT/seeds_runs.tgz" runs/seeds-*/config.json runs/seeds-*/metrics.jsonl runs/seeds-*/members 2>/dev/null
   done
-  # each Adv-SAC protagonist against its own adversary; then all ten against Adv-SAC seed 0's (SAC's "other method")
+  # each Adv-SAC protagonist against its own adversary; then every protagonist against Adv-SAC seed 0's (SAC's "other method")
   timeout 200 python3 evaluate.py runs/seeds-adv-sac runs/seeds-sac --episodes 100 --alphas 0,0.05,0.5,0.8,1.0 \
     --out "$OUT/table1_own.json" 2>&1 | log seeds
   ADV=$(ls -d runs/seeds-adv-sac/members/*-s0 | head -1)/policy_adversary.npz

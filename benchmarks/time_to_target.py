@@ -30,6 +30,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from advjax import checkpoint  # noqa: E402  (the project's config reader, after the path above)
+from advjax.config import TrainConfig  # noqa: E402
 COMMON = ["--task", "DClawTurnFixed", "--algo", "adv-sac", "--alpha", "0.6", "--stop-at-target", "--no-save-buffer",
           "--quiet"]
 LR = ["--actor-lr", "1e-3", "--critic-lr", "1e-3", "--temperature-lr", "1e-3"]
@@ -115,17 +116,20 @@ def summarize(name: str, run_dir: str, returncode: int, wall: float, cmd: list[s
 
 def best_variant(rows: list[dict], baseline: str = "gpu") -> str:
     """The variant of `rows` (summarize's) that reached the bar in the fewest env steps; where none did, the one
-    whose weaker check came closest to its part of the bar (noise 95 %, adversary 60 %). The baseline is
-    skipped; rows without a result are skipped."""
+    whose weaker check came closest to its part of the bar (TrainConfig's target_noise_success and
+    target_adversary_success, which every variant keeps). The baseline is skipped; rows without a result are
+    skipped."""
     candidates = [r for r in rows if "error" not in r and r["variant"] != baseline]
     if not candidates:
         raise ValueError("no finished recipe variant in the summary")
+    bar = TrainConfig()
 
     def score(r):
         if r["env_steps_at_target"] is not None:
             return (0, r["env_steps_at_target"])
         best = r["best_check"]
-        return (1, -min(best.get("noise", 0.0) / 0.95, best.get("adversary", 0.0) / 0.6))
+        return (1, -min(best.get("noise", 0.0) / bar.target_noise_success,
+                        best.get("adversary", 0.0) / bar.target_adversary_success))
     return min(candidates, key=score)["variant"]
 
 

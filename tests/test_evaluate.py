@@ -489,7 +489,8 @@ def test_valve_curves_over_seeds_average_the_distance_to_the_target(tmp_path):
     assert len(groups) == 1 and groups[0]["seeds"] == [0, 1]  # one seed of SAC makes no group
     s = groups[0]["random"]["valve_error"]
     np.testing.assert_allclose(s["mean"], [3.0, 1.5, 0.25])
-    np.testing.assert_allclose(s["min"], [3.0, 1.0, 0.0]) and np.testing.assert_allclose(s["max"], [3.0, 2.0, 0.5])
+    np.testing.assert_allclose(s["min"], [3.0, 1.0, 0.0])
+    np.testing.assert_allclose(s["max"], [3.0, 2.0, 0.5])
     report_format.write_figures(str(tmp_path), [], [valve(0, [3.0, 2.0, 0.0]), valve(1, [3.0, 1.0, 0.5])], [])
     assert json.load(open(tmp_path / "valve_angle_seeds.json"))[0]["seeds"] == [0, 1]
     with open(tmp_path / "fig5_valve_angle_seeds.png", "rb") as f:
