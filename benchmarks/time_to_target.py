@@ -9,7 +9,8 @@ checkpoints, the target check after every chunk); VARIANTS names them. A run's c
 off unless --compile-cache, so every run compiles cold). With --parallel above 1 the processes share the device:
 their wall-clock times are then not a single run's, while env steps and updates to target are unaffected.
 
-As each run ends, DIR/<variant>/ gets its summary.json, metrics.jsonl, config.json and log, and DIR/summary.json
+As each run ends, DIR/<variant>/ gets its summary.json, metrics.jsonl, config.json, policy exports (a population's
+under members/, so evaluate.py loads DIR/<variant> as the run) and DIR/<variant>.log, and DIR/summary.json
 and DIR/summary.md are rewritten with every finished row: time to target (None: not reached before the run's
 --time-limit or its iterations ran out), env steps and protagonist updates at that point, the best check rates,
 the training env steps/s of the last chunk, and how the run ended.
@@ -133,6 +134,18 @@ def best_variant(rows: list[dict], baseline: str = "gpu") -> str:
     return min(candidates, key=score)["variant"]
 
 
+def keep_run_files(run_dir: str, keep: str) -> None:
+    """A finished run's summary, metrics, config and policy exports (a population's members too), without
+    checkpoints: `keep` then loads in evaluate.py as the run itself."""
+    for f in os.listdir(run_dir) if os.path.isdir(run_dir) else []:
+        if f in ("summary.json", "metrics.jsonl", "config.json") or (f.startswith("policy_") and f.endswith(".npz")):
+            shutil.copy(os.path.join(run_dir, f), keep)
+    members = os.path.join(run_dir, "members")
+    if os.path.isdir(members):
+        shutil.copytree(members, os.path.join(keep, "members"), dirs_exist_ok=True,
+                        ignore=shutil.ignore_patterns("checkpoints"))
+
+
 def write_summary(out: str, rows: list[dict]) -> None:
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(rows, f, indent=1)
@@ -196,9 +209,7 @@ def main(argv=None) -> int:
             rows.append(row)
             keep = os.path.join(args.out, name)
             os.makedirs(keep, exist_ok=True)
-            for f in ("summary.json", "metrics.jsonl", "config.json"):
-                if os.path.exists(os.path.join(run_dir, f)):
-                    shutil.copy(os.path.join(run_dir, f), keep)
+            keep_run_files(run_dir, keep)
             write_summary(args.out, rows)
             print(f"done {name}: {json.dumps({k: v for k, v in row.items() if k != 'command'})}", flush=True)
     return 0

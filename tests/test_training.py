@@ -367,6 +367,23 @@ def test_the_best_recipe_variant_is_the_one_closest_to_the_bar(tmp_path):
     assert ttt.main(["--best-of", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
 
 
+def test_a_recipe_run_keeps_its_exports_and_members_but_not_checkpoints(tmp_path):
+    from benchmarks import time_to_target as ttt
+
+    run, keep = tmp_path / "run", tmp_path / "keep"
+    for rel in ("config.json", "metrics.jsonl", "policy_protagonist.npz", "checkpoints/1/state", "notes.txt",
+                "members/a0.6-s0/policy_adversary.npz", "members/a0.6-s0/config.json",
+                "members/a0.6-s0/checkpoints/x"):
+        (run / rel).parent.mkdir(parents=True, exist_ok=True)
+        (run / rel).write_text(rel)
+    keep.mkdir()
+    ttt.keep_run_files(str(run), str(keep))
+    kept = sorted(str(p.relative_to(keep)) for p in keep.rglob("*") if p.is_file())
+    assert kept == ["config.json", "members/a0.6-s0/config.json", "members/a0.6-s0/policy_adversary.npz",
+                    "metrics.jsonl", "policy_protagonist.npz"]
+    ttt.keep_run_files(str(tmp_path / "absent"), str(keep))  # a run that wrote nothing keeps nothing, no error
+
+
 @pytest.mark.slow
 def test_one_exploiter_serves_several_protagonists_with_one_compile(learned):
     from advjax.exploit import ExploitBudget, Exploiter, exploitability
