@@ -70,8 +70,8 @@ def main(argv=None):
     res = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "argv": base, "single": single,
            "population": pop, "train_time_ratio": pop["train_s"] / single["train_s"],
            "total_time_ratio": pop["total_s"] / single["total_s"]}
-    print(f"| run | members | warm-up (with compile) s | chunk compile s | training s | env steps/s (all) |\n"
-          f"|---|---|---|---|---|---|\n"
+    print("| run | members | warm-up (with compile) s | chunk compile s | training s | env steps/s (all) |\n"
+          "|---|---|---|---|---|---|\n"
           + "\n".join(f"| {k} | {r['members']} | {r['warmup_with_compile_s']:.1f} | {r['chunk_compile_s']:.1f} | "
                       f"{r['train_s']:.1f} | {r['env_steps_per_s']:,.0f} |" for k, r in (("single", single),
                                                                                      ("population", pop)))
