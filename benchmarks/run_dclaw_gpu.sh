@@ -13,7 +13,8 @@
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh updates # SAC updates and brax: scan unroll 1 and 4, CUDA graphs
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh recipe  # time to target of recipe variants, WAVES of concurrent runs
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh ttt     # time to target alone on the card: RECIPE (+EXTRA), 5 seeds of it, gpu
-#                                                    # (BEST_OF=dir: the best variant of a recipe summary; a limit 0 skips)
+#                                                    # (BEST_OF=dir: the best variant of a recipe summary; a limit 0 skips;
+#                                                    #  PICK_LIMIT=s adds DoubleArmPick Adv-SAC's time to 50 %)
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh seeds   # SEEDS-seed populations per method, PRESET (+EXTRA), equal budgets; Table I
 # Environment: ALGOS (default "adv-sac sac"), TRAIN_LIMIT seconds per run (default 140), EVAL=0 skips evaluation,
 # SEEDS (default 3), PICK_ITERATIONS (default: the preset's).
@@ -130,10 +131,11 @@ if [ "$1" = recipe ] || [ "${2:-}" = recipe ]; then  # WAVES: variant lists spli
   done
 fi
 if [ "$1" = ttt ] || [ "${2:-}" = ttt ]; then  # one run at a time, cold compilation cache each
-  for what in "single:${RECIPE:-base}:1:${TTT_LIMIT:-150}" "pop:${RECIPE:-base}:5:${POP_LIMIT:-170}" "gpu:gpu:1:${GPU_LIMIT:-150}"; do
+  for what in "single:${RECIPE:-base}:1:${TTT_LIMIT:-150}" "pop:${RECIPE:-base}:5:${POP_LIMIT:-170}" "gpu:gpu:1:${GPU_LIMIT:-150}" \
+      "pick:pick:1:${PICK_LIMIT:-0}"; do  # the last: DoubleArmPick Adv-SAC, gpu preset, to 50 % against its adversary
     IFS=: read -r tag variant seeds limit <<< "$what"
     extra=${EXTRA:-}; pick="--variants $variant"
-    [ "$variant" = gpu ] && extra="" || { [ -n "${BEST_OF:-}" ] && pick="--best-of $BEST_OF"; }
+    case $variant in gpu|pick) extra="" ;; *) [ -n "${BEST_OF:-}" ] && pick="--best-of $BEST_OF" ;; esac
     [ "$limit" = 0 ] && continue
     python3 benchmarks/time_to_target.py $pick --extra "$extra" --seeds $seeds --time-limit $limit \
       --kill-after 60 --out "$OUT/ttt_$tag" 2>&1 | log ttt

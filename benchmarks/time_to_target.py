@@ -54,6 +54,10 @@ VARIANTS = {
     # FastSAC's proportions: 2048 envs, 256 updates of batch 16,384 per 40-step rollout (~50 replays per step)
     "upr256-b16k": ["--preset", "rapid", "--updates-per-rollout", "256", "--batch-size", "16384"],
     "envs4096-upr1k": ["--preset", "rapid", "--num-envs", "4096", "--updates-per-rollout", "1024"],
+    # DoubleArmPick's gpu preset (its bar: 50 % against the co-trained second robot, TASK_DEFAULTS), checked
+    # every 4 iterations (204,800 env steps); COMMON's --alpha does not act in its external mode.
+    "pick": ["--task", "DoubleArmPick", "--preset", "gpu", "--iterations-per-chunk", "4"],
+    "pick-tiny": ["--task", "DoubleArmPick", "--preset", "tiny", "--iterations-per-chunk", "1"],  # CPU try-out
 }
 
 
