@@ -74,7 +74,8 @@ def insert(state: ReplayState, items: PyTree) -> ReplayState:
     cap = capacity(state)
     idx = (state.insert_pos + jnp.arange(n, dtype=jnp.int32)) % cap
     # n <= capacity, so the rows are distinct; casting keeps the buffer's dtype.
-    write = lambda buf, x: buf.at[idx].set(x.astype(buf.dtype), unique_indices=True)
+    def write(buf, x):
+        return buf.at[idx].set(x.astype(buf.dtype), unique_indices=True)
     return ReplayState(
         data=jax.tree.map(write, state.data, items),
         insert_pos=(state.insert_pos + n) % cap,

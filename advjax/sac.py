@@ -305,7 +305,8 @@ def _make_act(actor: Actor) -> Callable[..., jax.Array]:
 
     def act(actor_params: Params, obs: jax.Array, key: jax.Array, deterministic: bool = False) -> jax.Array:
         mean, log_std = actor.apply(actor_params, obs)
-        sample = lambda: sample_tanh_gaussian(mean, log_std, key)[0]
+        def sample():
+            return sample_tanh_gaussian(mean, log_std, key)[0]
         if isinstance(deterministic, bool):  # static flag: trace only the branch needed
             return deterministic_action(mean) if deterministic else sample()
         return jnp.where(deterministic, deterministic_action(mean), sample())  # traced flag
@@ -320,12 +321,14 @@ def _make_separate_update(actor: Actor, critic: Critics, opts: _Optimizers, targ
     nets = dict(critic_apply=critic.apply, actor_apply=actor.apply, cfg=cfg)
 
     def actor_and_temperature_step(state: AgentState, critic_params: Params, obs: jax.Array, key: jax.Array):
-        actor_loss_fn = lambda p, *a: actor_loss(p, *a, **nets)
+        def actor_loss_fn(p, *a):
+            return actor_loss(p, *a, **nets)
         actor_params, actor_opt_state, a_loss, log_pi = _sgd_step(
             opts.actor, actor_loss_fn, state.actor_params, state.actor_opt_state,
             critic_params, state.log_temperature, obs, key,
         )
-        temperature_loss_fn = lambda la: (temperature_loss(la, log_pi, target_entropy), None)
+        def temperature_loss_fn(la):
+            return temperature_loss(la, log_pi, target_entropy), None
         log_temperature, temperature_opt_state, t_loss, _ = _sgd_step(
             opts.temperature, temperature_loss_fn, state.log_temperature, state.temperature_opt_state
         )
@@ -340,7 +343,8 @@ def _make_separate_update(actor: Actor, critic: Critics, opts: _Optimizers, targ
 
     def separate_update(state: AgentState, batch: Transition, key: jax.Array) -> tuple[AgentState, Metrics]:
         critic_key, actor_key = jax.random.split(key)
-        critic_loss_fn = lambda p, *a: critic_loss(p, *a, **nets)
+        def critic_loss_fn(p, *a):
+            return critic_loss(p, *a, **nets)
         critic_params, critic_opt_state, c_loss, c_aux = _sgd_step(
             opts.critic, critic_loss_fn, state.critic_params, state.critic_opt_state,
             state.target_critic_params, state.actor_params, state.log_temperature, batch, critic_key,

@@ -158,7 +158,8 @@ def linear_critic_step():
     """For each objective: (actor loss, hand-written loss, change of Q at the mean action after one SGD step)."""
     c = jnp.array([1.0, -2.0])
     # Q linear in the action; the two members differ by a constant, so min picks one.
-    critic_apply = lambda params, obs, a: jnp.stack([a @ c, a @ c + 1.0], axis=-1)
+    def critic_apply(params, obs, a):
+        return jnp.stack([a @ c, a @ c + 1.0], axis=-1)
     actor = Actor(ACT, TINY.hidden)
     obs = jax.random.normal(jax.random.key(5), (512, OBS))
     log_temperature = jnp.log(1e-4)  # entropy negligible: only the Q term drives the step
@@ -167,13 +168,15 @@ def linear_critic_step():
     @jax.jit
     def run(init_key):
         params = actor.init(init_key, obs)
-        q_of = lambda p: jnp.mean(deterministic_action(actor.apply(p, obs)[0]) @ c)
+        def q_of(p):
+            return jnp.mean(deterministic_action(actor.apply(p, obs)[0]) @ c)
         mean, log_std = actor.apply(params, obs)
         a, lp = sample_tanh_gaussian(mean, log_std, key)
         out = {}
         for objective, direction in (("consistent", 1.0), ("literal", -1.0)):
             kw = dict(critic_apply=critic_apply, actor_apply=actor.apply, cfg=dataclasses.replace(TINY, objective=objective))
-            loss_fn = lambda p: actor_loss(p, None, log_temperature, obs, key, **kw)
+            def loss_fn(p):
+                return actor_loss(p, None, log_temperature, obs, key, **kw)
             (loss, log_pi), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
             new_params = optax.apply_updates(params, jax.tree.map(lambda g: -1e-2 * g, grads))
             # The loss is literally mean(alpha * log_pi -/+ min Q).
@@ -445,7 +448,8 @@ def test_fused_update_differs_from_the_default_order(tiny):
         new_default, m_default = default.update(state, batch, key)
         new_fused, m_fused = fused.update(state, batch, key)
         actor_key = jax.random.split(key)[1]
-        loss_on = lambda critic: actor_loss(state.actor_params, critic, state.log_temperature, batch.obs, actor_key, **kw)[0]
+        def loss_on(critic):
+            return actor_loss(state.actor_params, critic, state.log_temperature, batch.obs, actor_key, **kw)[0]
         return state, new_default, m_default, new_fused, m_fused, loss_on(state.critic_params), loss_on(
             new_default.critic_params
         )
@@ -459,8 +463,8 @@ def test_fused_update_differs_from_the_default_order(tiny):
     np.testing.assert_allclose(m_default["actor_loss"], loss_post, rtol=1e-5)
     assert abs(loss_pre - loss_post) > 1e-3, (loss_pre, loss_post)
     # And so do the actor steps.
-    step = lambda new: np.concatenate([np.ravel(n - o) for n, o in zip(
-        jax.tree.leaves(new.actor_params), jax.tree.leaves(state.actor_params))])
+    def step(new):
+        return np.concatenate([np.ravel(n - o) for n, o in zip(jax.tree.leaves(new.actor_params), jax.tree.leaves(state.actor_params))])
     d_default, d_fused = step(new_default), step(new_fused)
     assert np.linalg.norm(d_default - d_fused) > 1e-2 * np.linalg.norm(d_default)
 
@@ -550,7 +554,8 @@ def bandit_errors(request):
 
         state, _ = jax.lax.scan(step, state0, jax.random.split(train_key, 300))
         obs = jax.random.uniform(eval_key, (1000, 2), minval=-1, maxval=1)
-        err = lambda a: jnp.mean(jnp.sum(jnp.square(a - obs), axis=-1))
+        def err(a):
+            return jnp.mean(jnp.sum(jnp.square(a - obs), axis=-1))
         random_action = jax.random.uniform(jax.random.key(1), obs.shape, minval=-1, maxval=1)
         return (
             err(sac.act(state.actor_params, obs, None, deterministic=True)),
@@ -604,8 +609,8 @@ def test_distributional_critic_learns_the_discounted_return():
     @jax.jit
     def step(carry, key):
         params, target, opt_state = carry
-        loss_fn = lambda p: critic_loss(p, target, state.actor_params, jnp.log(1e-6), batch, key,
-                                        critic_apply=apply, actor_apply=sac.actor_apply, cfg=cfg)
+        def loss_fn(p):
+            return critic_loss(p, target, state.actor_params, jnp.log(1e-06), batch, key, critic_apply=apply, actor_apply=sac.actor_apply, cfg=cfg)
         (loss, _), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
         updates, opt_state = optimizer.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
