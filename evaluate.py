@@ -18,7 +18,7 @@ import shutil
 import sys
 import types
 
-from advjax import cli, compile_cache, report_format, reports, runs
+from advjax import cli, compile_cache, cpu_pool, report_format, reports, runs
 from advjax.cli import UsageError
 from advjax.compile_cache import NO_CACHE_HELP
 from advjax.evaluation import TABLE_ALPHAS, aggregate_seeds, device_name
@@ -297,6 +297,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     compile_cache.configure(enabled=not args.no_compile_cache)
     try:
+        cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
         run(options(args))
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -38,7 +38,7 @@ import time
 import jax
 
 import envs
-from advjax import checkpoint, cli, compile_cache, host
+from advjax import checkpoint, cli, compile_cache, cpu_pool, host
 from advjax.cli import UsageError
 from advjax.compile_cache import NO_CACHE_HELP
 from advjax.config import (COMPUTE_DTYPES, IMPLS, PRESETS, TINY_AGENT, RunOptions, SACConfig, TrainConfig,
@@ -243,6 +243,7 @@ def main(argv=None):
         jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU collectives; GPUs use NCCL
         jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     try:
+        cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
         host.run(*run_setup(args, started))
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -31,6 +31,7 @@ import jax
 sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
 import envs  # noqa: E402
 import train  # noqa: E402
+from advjax import cpu_pool  # noqa: E402
 
 
 def make_rollout(env, steps):
@@ -128,6 +129,7 @@ def main(argv=None):
                    help="also time the training rollout (gpu preset, both policies acting) at every batch size")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
+    cpu_pool.configure()  # on a CPU, a one-thread XLA pool (advjax.cpu_pool; ADVJAX_CPU_POOL=all keeps all)
     results = {"device": str(jax.devices()[0].device_kind), "platform": platform.platform(),
                "jax": jax.__version__, "task": args.task, "impl": args.impl, "rows": []}
     print(f"device: {results['device']}  task: {args.task}  impl: {args.impl}", flush=True)
