@@ -54,9 +54,9 @@ def case(batch: int, pool: str, timeout: float) -> dict:
     try:
         out = subprocess.run([sys.executable, __file__, "--child", str(batch)], env=env, capture_output=True,
                              text=True, timeout=timeout)
+        result = "ok" if out.returncode == 0 else f"error (rc {out.returncode}): {out.stderr.strip()[-200:]}"
     except subprocess.TimeoutExpired:
-        return {"batch": batch, "pool": pool, "result": "hang", "wall_s": round(time.perf_counter() - t0, 1)}
-    result = "ok" if out.returncode == 0 else f"error (rc {out.returncode}): {out.stderr.strip()[-200:]}"
+        result = "hang"
     return {"batch": batch, "pool": pool, "result": result, "wall_s": round(time.perf_counter() - t0, 1)}
 
 
@@ -71,7 +71,10 @@ def speed(batches, pool: str, out_dir: str, timeout: float) -> dict:
         ended = "ok"
     except subprocess.TimeoutExpired:
         ended = f"killed after {timeout:.0f} s (a hang unless the rows show it still running)"
-    rows = json.load(open(path))["rows"] if os.path.exists(path) else []
+    rows = []
+    if os.path.exists(path):
+        with open(path) as f:
+            rows = json.load(f)["rows"]
     return {"ended": ended, "rows": rows}
 
 
