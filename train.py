@@ -6,8 +6,8 @@
     python train.py --task DoubleArmPick --algo adv-sac --preset gpu   # the adversary is the second robot
     python train.py --alpha 0.2,0.4,0.6,0.8 --seeds 4 --preset gpu --out runs/pop   # a population, one program
 
-Presets: `cpu` (the default without a GPU; D'Claw to a valve-turning protagonist in about 6 minutes on
-2 CPU cores), `gpu` (the default where JAX sees a GPU: the paper's
+Presets: `cpu` (the default without a GPU; D'Claw to a valve-turning protagonist in about 10 minutes on
+one CPU core), `gpu` (the default where JAX sees a GPU: the paper's
 env-step budget spread over 512 parallel envs with large batches), `paper` (the paper's settings: 100-episode
 phases, batch 256, one update per env step, about 1M env steps per agent), `tiny` (the tests' preset; a few
 CPU minutes). Every field of the preset can be overridden by a flag.
