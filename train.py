@@ -22,8 +22,9 @@ DoubleArmPick (goal-conditioned, HER) trains in external mode, the adversary dri
 
 Population: several training alphas and/or `--seeds N` train every (alpha, seed) member in one vmapped,
 compiled run (advjax.population); each member has its own protagonist, adversary, buffer and key, and is
-the same as the run `--alpha a --seed s` alone. Members' policies are exported to DIR/members/a<alpha>-s<seed>/
-and `evaluate.py DIR` evaluates them all (with mean and spread over seeds).
+the same as the run `--alpha a --seed s` alone up to float rounding (which grows over a long run). Members'
+policies are exported to DIR/members/a<alpha>-s<seed>/ and `evaluate.py DIR` evaluates them all (with mean
+and spread over seeds).
 """
 
 from __future__ import annotations
