@@ -233,7 +233,7 @@ def budget(cfg: TrainConfig, episode_length: int) -> dict:
 PRESETS = {
     "tiny": {},
     # D'Claw to a valve-turning protagonist in minutes on 2 CPU cores (the default where JAX sees no GPU). One
-    # update per env step: on a CPU the contact-rich physics costs ~4x an update of batch 128, and at a quarter
+    # update per env step: on a CPU the contact-rich physics costs ~5x an update of batch 128, and at a quarter
     # of an update per env step the run needed 1.7x the env steps to the same check (benchmarks/RESULTS.md).
     "cpu": dict(pro_rollouts=3, iterations=32, iterations_per_chunk=8, updates_per_rollout=640,
                 buffer_capacity=200_000,

@@ -13,8 +13,8 @@ pool from the CPUs the creating thread may use, so `configure()` restricts the c
 creates JAX's CPU client, then lets every thread of the process use all CPUs again (the pool keeps its one
 thread; compilation's threads use every CPU). Large kernels then run on one thread at a time
 (`benchmarks/cpu_pool_hang.py` measures what that costs). ADVJAX_CPU_POOL=all keeps XLA's default pool
-(faster for large batches; safe below about 1,000 envs per program in the runs measured). Nothing changes where a GPU build of jax is installed, on systems without CPU affinity, or once JAX's
-backends exist.
+(faster for large batches; safe below about 1,000 envs per program in the runs measured). Nothing changes
+where a GPU build of jax is installed, on systems without CPU affinity, or once JAX's backends exist.
 """
 
 from __future__ import annotations

@@ -48,8 +48,15 @@ def child(batch: int) -> None:
     print(json.dumps({"seconds": time.perf_counter() - t0}))
 
 
+def pool_env(pool: str) -> dict:
+    """This process's environment for a CPU-only child under `pool` ("all" or "one")."""
+    from advjax import cpu_pool
+
+    return {**os.environ, cpu_pool.ENV_VAR: pool, "JAX_PLATFORMS": "cpu"}
+
+
 def case(batch: int, pool: str, timeout: float) -> dict:
-    env = {**os.environ, "ADVJAX_CPU_POOL": pool, "JAX_PLATFORMS": "cpu"}
+    env = pool_env(pool)
     t0 = time.perf_counter()
     try:
         out = subprocess.run([sys.executable, __file__, "--child", str(batch)], env=env, capture_output=True,
@@ -65,7 +72,7 @@ def speed(batches, pool: str, out_dir: str, timeout: float) -> dict:
     path = os.path.join(out_dir, f"env_throughput_pool_{pool}.json")
     cmd = [sys.executable, os.path.join(ROOT, "benchmarks", "env_throughput.py"), "--profiles", "fast",
            "--batch-sizes", *map(str, batches), "--steps", "10", "--max-seconds", "60", "--out", path]
-    env = {**os.environ, "ADVJAX_CPU_POOL": pool, "JAX_PLATFORMS": "cpu"}
+    env = pool_env(pool)
     try:
         subprocess.run(cmd, env=env, check=True, timeout=timeout)
         ended = "ok"

@@ -4,7 +4,7 @@
         --out results/sac_updates_gpu.json
 
 What one "update" is, for each row (obs size 21, action size 9, hidden (256, 256) for the actor and each of
-the two critics, Adam lr 3e-4 everywhere, as in DClawTurnFixed):
+the two critics unless `--hidden` says otherwise, Adam lr 3e-4 everywhere, as in DClawTurnFixed):
 
   * `advjax`: `advjax.sac.make_sac(21, 9, SACConfig(...)).update(state, batch, key)`: critic step, actor
     step (on the freshly updated critics), temperature step, Polyak target update.
@@ -97,9 +97,9 @@ BRAX_VARIANTS = {"brax": False, "brax+LN": True}  # brax's update, without and w
 VARIANTS = (*ADVJAX_VARIANTS, *BRAX_VARIANTS)
 
 
-def advjax_variant(batch: int, **overrides):
+def advjax_variant(batch: int, hidden=HIDDEN, **overrides):
     """advjax's update at this batch size; `overrides` are SACConfig fields (e.g. layer_norm, fused_update)."""
-    cfg = SACConfig(hidden=HIDDEN, critic_hidden=HIDDEN, actor_lr=LR, critic_lr=LR, temperature_lr=LR, gamma=GAMMA,
+    cfg = SACConfig(hidden=hidden, critic_hidden=hidden, actor_lr=LR, critic_lr=LR, temperature_lr=LR, gamma=GAMMA,
                     batch_size=batch, **overrides)
     sac = make_sac(OBS_SIZE, ACTION_SIZE, cfg)
 
@@ -130,7 +130,7 @@ class BraxLearner(NamedTuple):
     normalizer_params: Any
 
 
-def brax_variant(batch: int, pmap_axis_name: str | None, q_layer_norm: bool = False):
+def brax_variant(batch: int, pmap_axis_name: str | None, q_layer_norm: bool = False, hidden=HIDDEN):
     from brax.training import gradients
     from brax.training import types as brax_types
     from brax.training.acme import running_statistics, specs
@@ -140,7 +140,7 @@ def brax_variant(batch: int, pmap_axis_name: str | None, q_layer_norm: bool = Fa
     tau = 0.005
     # normalize_observations=False in brax's trainer: the preprocessor ignores the normaliser state.
     nets = sac_networks.make_sac_networks(OBS_SIZE, ACTION_SIZE, preprocess_observations_fn=lambda x, y: x,
-                                          hidden_layer_sizes=HIDDEN, q_network_layer_norm=q_layer_norm)
+                                          hidden_layer_sizes=hidden, q_network_layer_norm=q_layer_norm)
     temperature_loss, critic_loss, actor_loss = sac_losses.make_losses(nets, reward_scaling=1.0, discounting=GAMMA,
                                                                  action_size=ACTION_SIZE)
     temperature_opt, policy_opt, q_opt = optax.adam(3e-4), optax.adam(LR), optax.adam(LR)  # brax: alpha lr fixed 3e-4
@@ -278,6 +278,8 @@ def main(argv=None):
                    help="updates per iteration of that scan, for every variant (lax.scan's unroll; default 1)")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per measurement; the median is reported")
     p.add_argument("--pool-size", type=int, default=1_000_000, help="rows of the device-resident batch pool")
+    p.add_argument("--hidden", nargs="+", type=int, default=list(HIDDEN),
+                   help="hidden layer sizes of the actor and of each critic (default: 256 256)")
     p.add_argument("--variants", "--impls", dest="variants", nargs="+", default=list(VARIANTS),
                    choices=VARIANTS, metavar="VARIANT",
                    help=f"rows to measure, any of {', '.join(VARIANTS)} (default: all)")
@@ -291,7 +293,7 @@ def main(argv=None):
     dev = jax.devices()[0]
     results = {"benchmark": "sac_updates", "device": dev.device_kind, "platform": dev.platform,
                "host": platform.platform(), "jax": jax.__version__, "obs_size": OBS_SIZE,
-               "action_size": ACTION_SIZE, "hidden": list(HIDDEN), "lr": LR, "pool_size": args.pool_size,
+               "action_size": ACTION_SIZE, "hidden": args.hidden, "lr": LR, "pool_size": args.pool_size,
                "brax_pmap": args.brax_pmap, "unroll": args.unroll, "variants": args.variants,
                "xla_flags": os.environ.get("XLA_FLAGS", ""), "date": time.strftime("%Y-%m-%d %H:%M:%S"), "rows": []}
     try:
@@ -307,10 +309,11 @@ def main(argv=None):
         rows = []
         for impl in args.variants:
             if impl in BRAX_VARIANTS:
-                init, upd = brax_variant(batch, "i" if args.brax_pmap else None, BRAX_VARIANTS[impl])
+                init, upd = brax_variant(batch, "i" if args.brax_pmap else None, BRAX_VARIANTS[impl],
+                                         tuple(args.hidden))
                 row = measure(impl, init, upd, pool, batch, args.updates, args.repeats, args.brax_pmap, args.unroll)
             else:
-                init, upd = advjax_variant(batch, **ADVJAX_VARIANTS[impl])
+                init, upd = advjax_variant(batch, tuple(args.hidden), **ADVJAX_VARIANTS[impl])
                 row = measure(impl, init, upd, pool, batch, args.updates, args.repeats, unroll=args.unroll)
                 row["sac_overrides"] = ADVJAX_VARIANTS[impl]
             rows.append(row)
