@@ -14,11 +14,13 @@ creates JAX's CPU client, then lets every thread of the process use all CPUs aga
 thread; compilation's threads use every CPU). Large kernels then run on one thread at a time
 (`benchmarks/cpu_pool_hang.py` measures what that costs). ADVJAX_CPU_POOL=all keeps XLA's default pool
 (faster for large batches; safe below about 1,000 envs per program in the runs measured). Nothing changes
-where a GPU build of jax is installed, on systems without CPU affinity, or once JAX's backends exist.
+where a GPU build of jax is installed and a GPU device is present, on systems without CPU affinity, or once
+JAX's backends exist.
 """
 
 from __future__ import annotations
 
+import glob
 import importlib.metadata
 import os
 
@@ -34,9 +36,19 @@ def gpu_build_installed() -> bool:
     return False
 
 
+GPU_DEVICE_FILES = ("/dev/nvidia[0-9]*", "/dev/kfd")  # an NVIDIA card's device node; AMD's compute driver
+
+
+def gpu_device_present() -> bool:
+    """Whether the system shows a GPU to processes (the device files a CUDA or ROCm build of jax opens), without
+    initialising JAX."""
+    return any(glob.glob(pattern) for pattern in GPU_DEVICE_FILES)
+
+
 def wanted(environ=None) -> bool:
     """Whether configure() should make the pool single-threaded: not turned off by ADVJAX_CPU_POOL=all, and
-    JAX will compute on the CPU (JAX_PLATFORMS names only cpu, or no GPU build of jax is installed)."""
+    JAX will compute on the CPU (JAX_PLATFORMS names only cpu, or no GPU build of jax is installed, or one is
+    but the system has no GPU device)."""
     environ = os.environ if environ is None else environ
     setting = environ.get(ENV_VAR, "one").strip().lower()
     if setting not in ("one", "all"):
@@ -46,7 +58,7 @@ def wanted(environ=None) -> bool:
     platforms = [p.strip() for p in environ.get("JAX_PLATFORMS", "").lower().split(",") if p.strip()]
     if platforms:
         return platforms == ["cpu"]
-    return not gpu_build_installed()
+    return not (gpu_build_installed() and gpu_device_present())
 
 
 def configure(environ=None) -> bool:

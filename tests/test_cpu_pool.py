@@ -17,10 +17,21 @@ def test_the_pool_is_narrowed_only_where_jax_computes_on_the_cpu(monkeypatch):
     assert not cpu_pool.wanted({"JAX_PLATFORMS": "cuda"})
     assert not cpu_pool.wanted({"JAX_PLATFORMS": "cuda,cpu"})
     monkeypatch.setattr(cpu_pool, "gpu_build_installed", lambda: True)
-    assert not cpu_pool.wanted({})  # a GPU build: JAX computes on the GPU
+    monkeypatch.setattr(cpu_pool, "gpu_device_present", lambda: True)
+    assert not cpu_pool.wanted({})  # a GPU build and a GPU: JAX computes on the GPU
+    monkeypatch.setattr(cpu_pool, "gpu_device_present", lambda: False)
+    assert cpu_pool.wanted({}) == hasattr(os, "sched_setaffinity")  # a GPU build without a GPU: on the CPU
     assert cpu_pool.wanted({"JAX_PLATFORMS": "cpu"}) == hasattr(os, "sched_setaffinity")
     with pytest.raises(ValueError, match="ADVJAX_CPU_POOL must be 'one' or 'all'"):
         cpu_pool.wanted({"ADVJAX_CPU_POOL": "two"})
+
+
+def test_gpu_device_files_are_what_the_system_shows(tmp_path, monkeypatch):
+    monkeypatch.setattr(cpu_pool, "GPU_DEVICE_FILES", (str(tmp_path / "nvidia[0-9]*"),))
+    (tmp_path / "nvidiactl").touch()  # the control node alone is no card
+    assert not cpu_pool.gpu_device_present()
+    (tmp_path / "nvidia0").touch()
+    assert cpu_pool.gpu_device_present()
 
 
 def test_configure_leaves_an_initialised_jax_alone():
