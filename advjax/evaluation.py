@@ -266,8 +266,50 @@ def aggregate_seeds(results: list, metrics=("success_once", "success_final", "re
             for metric in metrics:
                 if all(metric in m[source] for m in members):
                     entry[source][metric] = spread([m[source][metric] for m in members], axis=0)  # per alpha
+        exploit = aggregate_exploit([m.get("exploit") for m in members])
+        if exploit:
+            entry["exploit"] = exploit
         out.append(entry)
     return out
+
+
+EXPLOIT_METRICS = ("success_once", "greedy_success_once")  # under the sampling and the greedy fresh adversary
+
+
+def aggregate_exploit(exploits: list) -> dict | None:
+    """Exploitability over training seeds: per alpha, the spread() over the group's protagonists of each one's
+    mean success under its fresh adversaries (sampling and greedy), and of its success under uniform noise of
+    the same alpha. None unless every protagonist was attacked at the same alphas with the same budget."""
+    if not exploits or any(e is None for e in exploits):
+        return None
+    rows = [{r["alpha"]: r for r in e["per_alpha"]} for e in exploits]
+    if any(r.keys() != rows[0].keys() for r in rows) or any(e["budget"] != exploits[0]["budget"] for e in exploits):
+        return None
+    per_alpha = []
+    for a in sorted(rows[0]):
+        cell = {"alpha": a, "adversaries": sorted({len(r[a]["seeds"]) for r in rows})}
+        for metric in EXPLOIT_METRICS:
+            cell[metric] = spread([r[a][metric]["mean"] for r in rows])
+        cell["random_success_once"] = spread([r[a]["random_success_once"] for r in rows])
+        per_alpha.append(cell)
+    return {"budget": exploits[0]["budget"], "episodes": exploits[0]["episodes"], "per_alpha": per_alpha}
+
+
+def format_exploit_seed_table(entry: dict) -> str:
+    """Markdown: a seed group's exploitability, SPREAD_HEADER over its protagonists of each one's mean success
+    under its fresh adversaries."""
+    ex = entry["exploit"]
+    steps = ex["budget"].get("env_steps_per_adversary")
+    head = (f"| {entry['algo']} (train alpha {entry['train_alpha']:g}) success vs fresh adversaries, "
+            f"{len(entry['seeds'])} protagonists, {ex['episodes']} episodes per cell"
+            + (f", {steps:,} env steps per adversary" if steps else "") + f": {SPREAD_HEADER} "
+            "| sampling adversary | greedy adversary | adversaries per protagonist | uniform noise |")
+    lines = [head, "|---|---|---|---|---|"]
+    for row in ex["per_alpha"]:
+        lines.append(f"| alpha={row['alpha']:g} | {spread_cell(row['success_once'])} | "
+                     f"{spread_cell(row['greedy_success_once'])} | "
+                     f"{', '.join(map(str, row['adversaries']))} | {spread_cell(row['random_success_once'])} |")
+    return "\n".join(lines)
 
 
 def aggregate_valve_angles(valves: list) -> list:

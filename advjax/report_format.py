@@ -8,7 +8,8 @@ import os
 import sys
 
 from advjax import plots
-from advjax.evaluation import aggregate_seeds, aggregate_valve_angles, cell_format, format_seed_table, format_table
+from advjax.evaluation import (aggregate_seeds, aggregate_valve_angles, cell_format, format_exploit_seed_table,
+                              format_seed_table, format_table)
 from advjax.exploit import format_exploit_table
 from advjax.reports import TWO_ARM_ALPHA, TWO_ARM_NAMES, TWO_ARM_TASK
 from advjax.runs import short_name
@@ -62,6 +63,8 @@ def format_summary(seed_groups: list, two_arms: list) -> str:
     lines = []
     for group in seed_groups:
         lines += [f"## mean and spread over seeds {group['seeds']}", format_seed_table(group, "success_once")]
+        if "exploit" in group:
+            lines.append(format_exploit_seed_table(group))
     if two_arms:
         lines.append(format_two_arm(two_arms))
     return "\n".join(lines)
@@ -119,6 +122,8 @@ def write_tables(out: str, results: list, seed_groups: list, two_arms: list) -> 
         for group in seed_groups:
             f.write(f"## {group['algo']} over seeds {group['seeds']}\n\n"
                     + "".join(f"{format_seed_table(group, m)}\n\n" for m in success_metrics(group) + ["return"]))
+            if "exploit" in group:
+                f.write(f"{format_exploit_seed_table(group)}\n\n")
         if two_arms:
             f.write(f"## Two-arm pick (Fig. 6)\n\n{format_two_arm(two_arms)}\n\n")
     if seed_groups:

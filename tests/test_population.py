@@ -118,8 +118,18 @@ def test_evaluate_population_run_members_seed_spread_and_exploitability(tmp_path
         (row,) = r["exploit"]["per_alpha"]
         assert row["alpha"] == 0.5 and row["seeds"] == [0, 1] and len(r["exploit"]["members"]) == 2
         assert 0.0 <= row["success_once"]["min"] <= row["success_once"]["max"] <= 1.0
+    # Exploitability over the two protagonists: the spread of each one's mean under its fresh adversaries.
+    (ex_row,) = group["exploit"]["per_alpha"]
+    per_pro = [r["exploit"]["per_alpha"][0]["greedy_success_once"]["mean"] for r in results]
+    assert ex_row["alpha"] == 0.5 and ex_row["adversaries"] == [2] and ex_row["success_once"]["n"] == 2
+    np.testing.assert_allclose(ex_row["greedy_success_once"]["mean"], np.mean(per_pro))
+    np.testing.assert_allclose(ex_row["greedy_success_once"]["std"], np.std(per_pro, ddof=1), atol=1e-12)
     md = (tmp_path / "eval" / "t.md").read_text()
     assert "over seeds [0, 1]" in md and "success_final, 2 seeds" in md
+    assert "success vs fresh adversaries, 2 protagonists, 16 episodes per cell, 160 env steps per adversary" in md
+    # The fresh adversaries' training reports progress: one line per chunk of phases (2 phases: 2 lines each).
+    progress = [line for line in capsys.readouterr().out.splitlines() if line.startswith("exploitability: phase")]
+    assert [line.split(",")[0] for line in progress] == ["exploitability: phase 1/2", "exploitability: phase 2/2"] * 2
     # Fig. 4 over seeds: the sweep's mean and spread over the two members, and its figure.
     sweeps = json.loads((tmp_path / "eval" / "sweep.json").read_text())
     (sweep_group,) = json.loads((tmp_path / "eval" / "sweep_seeds.json").read_text())
@@ -148,6 +158,26 @@ def test_seed_groups_need_the_same_method_alpha_and_budget():
     np.testing.assert_allclose(g["random"]["return"]["mean"], [2.0, 3.0])
     np.testing.assert_allclose(g["random"]["return"]["min"], [1.0, 1.0])
     assert "zero" not in g
+
+
+def test_exploitability_over_seeds_needs_every_protagonist_under_the_same_attack():
+    from advjax.evaluation import aggregate_exploit
+
+    def ex(means, budget=8, alphas=(0.5, 0.8)):
+        rows = [{"alpha": a, "seeds": [0, 1, 2], "success_once": {"mean": m}, "greedy_success_once": {"mean": m / 2},
+                 "random_success_once": 0.9} for a, m in zip(alphas, means)]
+        return {"budget": {"iterations": budget}, "episodes": 100, "per_alpha": rows}
+
+    agg = aggregate_exploit([ex([0.8, 0.4]), ex([0.6, 0.2]), ex([1.0, 0.0])])
+    half, most = agg["per_alpha"]
+    assert half["alpha"] == 0.5 and half["adversaries"] == [3] and half["success_once"]["n"] == 3
+    np.testing.assert_allclose([half["success_once"]["mean"], half["success_once"]["std"]], [0.8, 0.2])
+    np.testing.assert_allclose([most["greedy_success_once"]["mean"], most["greedy_success_once"]["max"]], [0.1, 0.2])
+    assert half["success_once"]["ci95_low"] <= 0.8 <= half["success_once"]["ci95_high"]
+    # One protagonist unattacked, attacked with another budget or at other alphas: no spread over the group.
+    assert aggregate_exploit([ex([0.8, 0.4]), None]) is None
+    assert aggregate_exploit([ex([0.8, 0.4]), ex([0.8, 0.4], budget=16)]) is None
+    assert aggregate_exploit([ex([0.8, 0.4]), ex([0.8], alphas=(0.5,))]) is None
 
 
 def test_nan_check_names_the_poisoned_member_and_agent():

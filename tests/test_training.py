@@ -16,6 +16,7 @@ from advjax.evaluation import evaluate_policies, make_evaluator, make_target_che
 from advjax.policy import load_policy
 from advjax.config import SACConfig
 from advjax.config import TrainConfig
+from advjax.population import make_population
 from advjax.training import make_trainer
 
 SMALL_SAC = SACConfig(hidden=(32, 32), critic_hidden=(32, 32), batch_size=128, gamma=0.9, actor_lr=1e-3,
@@ -400,6 +401,17 @@ def test_one_exploiter_serves_several_protagonists_with_one_compile(learned):
         alone = exploitability(env, cfg, p, [0.5], [0, 1], budget, episodes=16)
         assert res["members"] == alone["members"] and res["per_alpha"] == alone["per_alpha"]
     assert shared[0]["members"] != shared[1]["members"]  # two protagonists, two outcomes
+    # Trained in chunks of phases (progress lines between them) or in one call: the same adversaries.
+    lines = []
+    chunked = Exploiter(env, cfg, budget, episodes=16)
+    assert chunked.cfg.iterations_per_chunk == 1
+    one = Exploiter(env, cfg, budget, episodes=16)
+    one.cfg = dataclasses.replace(one.cfg, iterations_per_chunk=2)
+    one._train = jax.jit(make_population(make_trainer(env, one.cfg)).train_chunk)
+    (_, m_chunked), (_, m_one) = chunked.train(pros[0], [(0.5, 0)], lines.append), one.train(pros[0], [(0.5, 0)])
+    for k in m_one:
+        np.testing.assert_array_equal(m_chunked[k], m_one[k])
+    assert [line.split(",")[0] for line in lines] == ["exploitability: phase 1/2", "exploitability: phase 2/2"]
 
 
 # ---- command line ------------------------------------------------------------------------------------------
@@ -726,14 +738,16 @@ def test_field_comments_and_flag_types_of_any_dataclass():
 
 def test_exploit_config_trains_adversary_phases_only_and_the_table_shows_both_adversaries():
     """The fresh adversaries' config and the exploitability table, without training them."""
-    from advjax.exploit import ExploitBudget, exploit_config, format_exploit_table
+    from advjax.exploit import ExploitBudget, exploit_config, format_exploit_table, progress_chunk
 
     cfg = point_config(schedule="simultaneous", warmup_rollouts=3, n_step=3)
     budget = ExploitBudget(iterations=3, num_envs=4, updates_per_rollout=5, batch_size=7, hidden=(8, 8))
     ex = exploit_config(cfg, budget, episode_length=10)
     assert (ex.algo, ex.schedule, ex.pro_rollouts, ex.adv_rollouts, ex.warmup_rollouts, ex.n_step) == (
         "adv-sac", "alternating", 0, 1, 0, 1)
-    assert (ex.iterations, ex.iterations_per_chunk, ex.num_envs, ex.updates_per_rollout) == (3, 3, 4, 5)
+    assert (ex.iterations, ex.iterations_per_chunk, ex.num_envs, ex.updates_per_rollout) == (3, 1, 4, 5)
+    # Progress lines: about four chunks of phases, each a divisor of the phases (one compiled program).
+    assert [progress_chunk(n) for n in (1, 2, 8, 12, 13, 40)] == [1, 1, 2, 3, 1, 10]
     assert ex.buffer_capacity == 3 * 4 * 10 and ex.protagonist.batch_size == 120  # capped by the capacity
     assert ex.adversary.hidden == ex.adversary.critic_hidden == (8, 8) and ex.adversary.batch_size == 7
     assert ex.adversary.actor_lr == cfg.adversary.actor_lr and ex.alpha == cfg.alpha
