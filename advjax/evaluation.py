@@ -295,23 +295,6 @@ def aggregate_exploit(exploits: list) -> dict | None:
     return {"budget": exploits[0]["budget"], "episodes": exploits[0]["episodes"], "per_alpha": per_alpha}
 
 
-def format_exploit_seed_table(entry: dict) -> str:
-    """Markdown: a seed group's exploitability, SPREAD_HEADER over its protagonists of each one's mean success
-    under its fresh adversaries."""
-    ex = entry["exploit"]
-    steps = ex["budget"].get("env_steps_per_adversary")
-    head = (f"| {entry['algo']} (train alpha {entry['train_alpha']:g}) success vs fresh adversaries, "
-            f"{len(entry['seeds'])} protagonists, {ex['episodes']} episodes per cell"
-            + (f", {steps:,} env steps per adversary" if steps else "") + f": {SPREAD_HEADER} "
-            "| sampling adversary | greedy adversary | adversaries per protagonist | uniform noise |")
-    lines = [head, "|---|---|---|---|---|"]
-    for row in ex["per_alpha"]:
-        lines.append(f"| alpha={row['alpha']:g} | {spread_cell(row['success_once'])} | "
-                     f"{spread_cell(row['greedy_success_once'])} | "
-                     f"{', '.join(map(str, row['adversaries']))} | {spread_cell(row['random_success_once'])} |")
-    return "\n".join(lines)
-
-
 def aggregate_valve_angles(valves: list) -> list:
     """Fig. 5 over training seeds: aggregate_seeds of each policy's mean distance-to-target curve (radians, one
     value per step of the first alpha; the angle itself would average valves turned either way), so that per

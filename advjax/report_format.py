@@ -8,9 +8,8 @@ import os
 import sys
 
 from advjax import plots
-from advjax.evaluation import (aggregate_seeds, aggregate_valve_angles, cell_format, format_exploit_seed_table,
-                              format_seed_table, format_table)
-from advjax.exploit import format_exploit_table
+from advjax.evaluation import aggregate_seeds, aggregate_valve_angles, cell_format, format_seed_table, format_table
+from advjax.exploit import format_exploit_seed_table, format_exploit_table
 from advjax.reports import TWO_ARM_ALPHA, TWO_ARM_NAMES, TWO_ARM_TASK
 from advjax.runs import short_name
 from advjax.types import Algo, Mode, Source
