@@ -62,15 +62,18 @@ def test_population_cli_exports_members_equal_to_lone_runs_and_resumes_exactly(t
     rows = [json.loads(line) for line in (pop_dir / "metrics.jsonl").read_text().splitlines()]
     assert len(rows) == 4 * 4 and {(r["alpha"], r["seed"]) for r in rows} == {(0.2, 1), (0.2, 2), (0.6, 1), (0.6, 2)}
 
-    # A member's exported policies are the lone run's with the same alpha and seed.
+    # A member's exported policies are the lone run's with the same alpha and seed, up to float rounding, which
+    # grows over the 256 updates and depends on the CPU (an AMD EPYC differed by up to 3.5e-5 where an Intel Xeon
+    # stayed within 1e-5); a member of another seed is far outside the same tolerance.
+    tol = dict(rtol=1e-3, atol=2e-4)
     assert train.main(common + ["--alpha", "0.6", "--out", str(lone_dir)]) == 0
     for role in ("protagonist", "adversary"):
         got, want = _npz(pop_dir / "members" / "a0.6-s1" / f"policy_{role}.npz"), _npz(lone_dir / f"policy_{role}.npz")
         assert got.keys() == want.keys()
         for k in got:
-            np.testing.assert_allclose(got[k], want[k], rtol=1e-4, atol=1e-5)
+            np.testing.assert_allclose(got[k], want[k], **tol)
     other = _npz(pop_dir / "members" / "a0.6-s2" / "policy_protagonist.npz")
-    assert not np.allclose(other["head_kernel"], _npz(lone_dir / "policy_protagonist.npz")["head_kernel"])
+    assert not np.allclose(other["head_kernel"], _npz(lone_dir / "policy_protagonist.npz")["head_kernel"], **tol)
 
     # Interrupted after one chunk and resumed: the same metrics as the uninterrupted population.
     assert train.main(common + ["--alpha", "0.2,0.6", "--seeds", "2", "--out", str(part_dir), "--max-chunks", "1"]) == 0
