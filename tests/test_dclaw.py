@@ -229,10 +229,11 @@ def test_bad_names_fail_with_one_line_errors():
 
 @pytest.mark.slow
 def test_fast_profile_stays_close_to_faithful(fast, faithful):
-    """Same random actions in both profiles: the valve's final angle and the return barely differ."""
+    """Same random actions in both profiles: the valve's final angle and the return barely differ (3 episodes:
+    a faithful step, 2.5 ms x 40 with Newton's 50 iterations over every contact pair, costs seconds on a CPU)."""
     rng = np.random.default_rng(3)
     errors, returns = [], {"fast": [], "faithful": []}
-    for _ in range(6):
+    for _ in range(3):
         actions = jnp.asarray(rng.uniform(-1, 1, (40, 9)), jnp.float32)
         finals = {}
         for name, c in (("fast", fast), ("faithful", faithful)):
