@@ -63,8 +63,8 @@ def test_population_cli_exports_members_equal_to_lone_runs_and_resumes_exactly(t
     assert len(rows) == 4 * 4 and {(r["alpha"], r["seed"]) for r in rows} == {(0.2, 1), (0.2, 2), (0.6, 1), (0.6, 2)}
 
     # A member's exported policies are the lone run's with the same alpha and seed, up to float rounding, which
-    # grows over the 256 updates and depends on the CPU (an AMD EPYC differed by up to 3.5e-5 where an Intel Xeon
-    # stayed within 1e-5); a member of another seed is far outside the same tolerance.
+    # grows over the 256 updates and depends on the CPU (an AMD EPYC differed by up to 3.5e-5; earlier runs on an Intel
+    # Xeon passed rtol 1e-4, atol 1e-5); a member of another seed is far outside the same tolerance.
     tol = dict(rtol=1e-3, atol=2e-4)
     assert train.main(common + ["--alpha", "0.6", "--out", str(lone_dir)]) == 0
     for role in ("protagonist", "adversary"):

@@ -254,7 +254,7 @@ def test_trained_adversary_hurts_more_than_noise_of_same_alpha(learned):
     adv_greedy = greedy["adversary"]["return"][0]
     # Noise of amplitude 0.5 barely moves a point that reaches the origin; the learned push does.
     assert noise < clean + 0.5
-    assert adv_greedy < noise - 0.75, (clean, noise, adv, adv_greedy)  # 0.99 below on an AMD EPYC, more on a Xeon
+    assert adv_greedy < noise - 0.75, (clean, noise, adv, adv_greedy)  # 0.99 below on an AMD EPYC; Xeon runs passed 1.0
     assert adv < noise - 0.5, (clean, noise, adv, adv_greedy)
 
 
