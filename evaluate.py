@@ -296,16 +296,12 @@ def evaluate_pairing(opts: EvalOptions, p: reports.Pairing, compiled: reports.Co
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     compile_cache.configure(enabled=not args.no_compile_cache)
-    try:
+
+    def body():
         cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
         run(options(args))
-    except UsageError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except (ValueError, FloatingPointError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-    return 0
+
+    return cli.exit_status(body, "interrupted; nothing was written")
 
 
 if __name__ == "__main__":

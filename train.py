@@ -243,19 +243,12 @@ def main(argv=None):
     if args.distributed or args.coordinator or args.num_processes is not None or args.process_id is not None:
         jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU collectives; GPUs use NCCL
         jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
-    try:
+
+    def body():
         cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
         host.run(*run_setup(args, started))
-    except UsageError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except (FloatingPointError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("interrupted; the last checkpoint is kept (continue with --resume)", file=sys.stderr)
-        return 130
-    return 0
+
+    return cli.exit_status(body, "interrupted; the last checkpoint is kept (continue with --resume)")
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ import dataclasses
 import functools
 import inspect
 import io
+import sys
 import textwrap
 import tokenize
 import types as pytypes
@@ -48,6 +49,24 @@ _GIVEN = "_given_flags"  # the Namespace attribute that records which dests were
 
 class UsageError(Exception):
     """Bad input: reported as one line, exit status 2."""
+
+
+def exit_status(body: Callable[[], Any], interrupted: str = "interrupted") -> int:
+    """Runs a command-line tool's `body()` and returns its exit status: 0; 2 with a one-line `error: ...` for a
+    UsageError (bad input); 1 for a ValueError or FloatingPointError (a corrupt file, NaN in training); 130
+    with the line `interrupted` on Ctrl-C."""
+    try:
+        body()
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except (ValueError, FloatingPointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(interrupted, file=sys.stderr)
+        return 130
+    return 0
 
 
 @functools.cache

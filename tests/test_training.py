@@ -695,6 +695,27 @@ def test_cli_resume_takes_the_checkpoints_config_and_refuses_every_config_flag_b
         resume("--seeds", "2")
 
 
+def test_exit_status_maps_each_failure_to_one_line_and_its_code(capsys):
+    from advjax import cli
+
+    def raises(error):
+        def body():
+            raise error
+        return body
+
+    ran = []
+    assert cli.exit_status(lambda: ran.append(1)) == 0 and ran == [1] and capsys.readouterr().err == ""
+    cases = [(cli.UsageError("unknown task 'x'"), 2, "error: unknown task 'x'\n"),
+             (ValueError("corrupt checkpoint"), 1, "error: corrupt checkpoint\n"),
+             (FloatingPointError("NaN in pro"), 1, "error: NaN in pro\n"),
+             (KeyboardInterrupt(), 130, "stopped; kept\n")]
+    for error, code, err in cases:
+        assert cli.exit_status(raises(error), "stopped; kept") == code
+        assert capsys.readouterr().err == err
+    with pytest.raises(KeyError):  # a bug is not bad input: it keeps its traceback
+        cli.exit_status(raises(KeyError("k")))
+
+
 def test_field_comments_and_flag_types_of_any_dataclass():
     import argparse
 
