@@ -301,7 +301,7 @@ def main(argv=None) -> int:
         cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
         run(options(args))
 
-    return cli.exit_status(body, "interrupted; nothing was written")
+    return cli.exit_status(body, "interrupted; with --out, the tables of the policies finished so far are written")
 
 
 if __name__ == "__main__":

@@ -234,17 +234,13 @@ def train(cfg, run_dir: str, log=print, **options):
 
 def main(argv=None):
     started = time.perf_counter()  # time to target counts from here
-    try:
-        args = parse_args(argv)
-    except UsageError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    compile_cache.configure(enabled=not args.no_compile_cache)
-    if args.distributed or args.coordinator or args.num_processes is not None or args.process_id is not None:
-        jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU collectives; GPUs use NCCL
-        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
 
     def body():
+        args = parse_args(argv)
+        compile_cache.configure(enabled=not args.no_compile_cache)
+        if args.distributed or args.coordinator or args.num_processes is not None or args.process_id is not None:
+            jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU collectives; GPUs use NCCL
+            jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
         cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
         host.run(*run_setup(args, started))
 
