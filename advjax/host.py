@@ -6,11 +6,13 @@ training and the final line. train.py parses the flags into a TrainConfig and Ru
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
 import importlib.util
 import json
 import os
+import threading
 import time
 
 import jax
@@ -116,15 +118,25 @@ class TargetWatch:
     condition, advjax.evaluation.make_target_check), and for each member the first time it reached the
     config's bar, in seconds since `clock_start` (a time.perf_counter() value)."""
 
-    def __init__(self, env, cfg, episodes: int, n_members: int, population: bool, clock_start: float):
-        self.cfg, self.episodes, self.clock_start = cfg, episodes, clock_start
+    def __init__(self, env, cfg, episodes: int, n_members: int, population: bool, clock_start: float, log=None):
+        self.cfg, self.episodes, self.clock_start, self.log = cfg, episodes, clock_start, log
         self.check = make_target_check(env, cfg, episodes, population)
+        self._logged = False
+        self.compiled = None  # a Future of the compiled check where it compiles beside the first chunk (train())
         self.times = [None] * n_members
 
     def __call__(self, ts) -> list:
         """Each member's metrics-row fields: check/<condition> success rates and time_to_target_s (None
         until reached)."""
-        rates = jax.device_get(self.check(ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats))
+        check = self.check
+        if self.compiled is not None:
+            t0 = time.perf_counter()
+            check, seconds = self.compiled.result()
+            if self.log is not None and not self._logged:
+                self.log(f"compiled the target check in {seconds:.1f} s ({time.perf_counter() - t0:.1f} s waited "
+                         f"for it)")
+            self._logged = True
+        rates = jax.device_get(check(*check_args(ts)))
         now = time.perf_counter() - self.clock_start
         met = np.atleast_1d(target_met(self.cfg, rates))
         self.times = [now if t is None and m else t for t, m in zip(self.times, met)]
@@ -175,15 +187,19 @@ def make_programs(env, cfg: TrainConfig, opts: RunOptions, log):
     return trainer, mesh, ((lambda _: pop.init(keys, alphas)), pop.warmup, pop.train_chunk)
 
 
-def start(env, cfg: TrainConfig, opts: RunOptions, ckpts, mesh, primary: bool, init, warmup, log):
-    """The initial TrainState: restored from the latest checkpoint on resume, else freshly initialised and
-    warmed up (config.json written first)."""
-    members, run_dir = opts.members, opts.run_dir
+def initial_state(cfg: TrainConfig, opts: RunOptions, ckpts, mesh, init, log):
+    """The run's first TrainState: restored from the latest checkpoint on resume, else freshly initialised (not
+    yet warmed up)."""
     ts = jax.jit(init)(jax.random.key(cfg.seed))  # with a mesh, already laid out over it
     if opts.resume:
         ts = shard_train_state(ckpts.restore(ts), mesh)
-        log(f"resumed {run_dir} at iteration {first(ts.iteration)} ({first(ts.env_steps)} env steps)")
-        return ts
+        log(f"resumed {opts.run_dir} at iteration {first(ts.iteration)} ({first(ts.env_steps)} env steps)")
+    return ts
+
+
+def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, log):
+    """A fresh run's config.json, its first line and the warm-up (random actions into the buffer)."""
+    members, run_dir = opts.members, opts.run_dir
     if primary:
         options = {"save_buffer": opts.save_buffer, "impl": opts.impl}
         if members:
@@ -201,6 +217,39 @@ def start(env, cfg: TrainConfig, opts: RunOptions, ckpts, mesh, primary: bool, i
     log(f"warmup: {first(ts.env_steps):,} random env steps{' per member' if members else ''} in "
         f"{time.perf_counter() - t0:.1f} s (with compile)")
     return ts
+
+
+# ---- compiling beside running -----------------------------------------------------------------------------------
+def shapes_of(tree):
+    """`tree`'s arrays as jax.ShapeDtypeStruct (shape, dtype, sharding, weak type): what a program compiles for."""
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding,
+                                                       weak_type=getattr(x, "weak_type", False)), tree)
+
+
+def compile_in_background(jobs) -> list:
+    """Compiles each (jitted function, example arguments) of `jobs`, one after another, on a daemon thread while
+    the caller goes on running others: on a 2-core CPU XLA's one-thread pool (advjax.cpu_pool) leaves a core
+    to compilation, on a GPU the host idles while the card steps. Returns one Future per job, resolving to
+    (compiled program, seconds its compilation took) or raising what failed. The arguments' shapes are taken
+    now, so the caller may donate them afterwards."""
+    jobs = [(fn, shapes_of(args)) for fn, args in jobs]
+    futures = [concurrent.futures.Future() for _ in jobs]
+
+    def work():
+        for (fn, args), future in zip(jobs, futures):
+            t0 = time.perf_counter()
+            try:
+                future.set_result((fn.lower(*args).compile(), time.perf_counter() - t0))
+            except BaseException as e:  # handed to whoever waits for it
+                future.set_exception(e)
+
+    threading.Thread(target=work, name="advjax-compile", daemon=True).start()  # daemon: Ctrl-C does not wait
+    return futures
+
+
+def check_args(ts) -> tuple:
+    """The target check's arguments (TargetWatch) from a TrainState."""
+    return ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats
 
 
 # ---- the chunk loop ---------------------------------------------------------------------------------------------
@@ -279,7 +328,8 @@ def run_chunks(loop: _Loop, ts, chunk, ckpts, watch, started: float):
 def train(cfg: TrainConfig, opts: RunOptions, log=print):
     """Runs (or, with opts.resume, resumes) training into opts.run_dir; returns (final TrainState, list of
     per-iteration metrics rows, env, trainer). See RunOptions for devices, impl, members and the target check
-    (whose time counts from opts.clock_start, default this call)."""
+    (whose time counts from opts.clock_start, default this call). The training chunk compiles beside the
+    warm-up and the target check beside the first chunk (compile_in_background)."""
     clock_start = time.perf_counter() if opts.clock_start is None else opts.clock_start
     env = make_env(cfg, opts, log)
     trainer, mesh, (init, warmup, train_chunk) = make_programs(env, cfg, opts, log)
@@ -287,16 +337,31 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print):
     primary = jax.process_index() == 0  # several hosts: only process 0 writes config, metrics and policies
     if jax.process_count() > 1:  # every process has checked the run directory before process 0 writes
         multihost_utils.sync_global_devices("advjax train: run directory checked")
-    ts = start(env, cfg, opts, ckpts, mesh, primary, init, warmup, log)
-    t0 = time.perf_counter()
-    chunk = jax.jit(train_chunk, donate_argnums=0).lower(ts).compile()
-    log(f"compiled the training chunk in {time.perf_counter() - t0:.1f} s")
-    started = time.perf_counter()  # the time limit counts from here
     members = opts.members
+    ts = initial_state(cfg, opts, ckpts, mesh, init, log)
     watch = None
+    jobs = [(jax.jit(train_chunk, donate_argnums=0), (ts,))]
     if opts.target_episodes:
         watch = TargetWatch(env, cfg, opts.target_episodes, len(members) if members else 1, bool(members),
-                            clock_start)
+                            clock_start, None if opts.quiet else log)
+        jobs.append((watch.check, check_args(ts)))
+    compiling = compile_in_background(jobs)
+    compiled_for = shapes_of(ts)
+    if not opts.resume:
+        ts = warm_up(env, cfg, opts, ts, primary, warmup, log)
+    t0 = time.perf_counter()
+    chunk, seconds = compiling[0].result()
+    log(f"compiled the training chunk in {seconds:.1f} s ({time.perf_counter() - t0:.1f} s waited for it)")
+    if shapes_of(ts) != compiled_for:  # the warm-up changed a weak type or a layout: compile for what it made
+        t0 = time.perf_counter()
+        chunk = jax.jit(train_chunk, donate_argnums=0).lower(ts).compile()
+        log(f"the warm-up changed the state's types; compiled the training chunk again in "
+            f"{time.perf_counter() - t0:.1f} s")
+        if watch:
+            watch.compiled = None
+    elif watch:
+        watch.compiled = compiling[1]
+    started = time.perf_counter()  # the time limit counts from here
     writer = SummaryWriter(opts.run_dir) if primary else None
     with open(os.path.join(opts.run_dir, "metrics.jsonl") if primary else os.devnull, "a") as jsonl:
         loop = _Loop(cfg, opts, env, log, primary, jsonl, writer)

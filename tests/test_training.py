@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import os
+import re
 
 import jax
 import jax.numpy as jnp
@@ -11,7 +12,7 @@ import pytest
 
 import envs
 import train as train_cli
-from advjax import checkpoint, disturbance
+from advjax import checkpoint, disturbance, host
 from advjax.evaluation import evaluate_policies, make_evaluator, make_target_check, target_met
 from advjax.policy import load_policy
 from advjax.config import SACConfig
@@ -329,7 +330,13 @@ def test_target_bar_needs_every_condition_it_names():
 def test_time_to_target_is_logged_and_stop_at_target_ends_the_run(tmp_path):
     quiet = dict(quiet=True, log=lambda *a: None, target_episodes=8)
     always = point_config(target_noise_success=0.0, target_adversary_success=None)
-    ts, hist, *_ = train_cli.train(always, str(tmp_path / "a"), stop_at_target=True, **quiet)
+    lines = []
+    ts, hist, *_ = train_cli.train(always, str(tmp_path / "a"), stop_at_target=True, target_episodes=8,
+                                   log=lines.append)
+    # The chunk compiled beside the warm-up, for the state the warm-up made (no second compile); the check too.
+    compiled = [ln for ln in lines if "compiled" in ln]
+    pattern = r"compiled the (training chunk|target check) in [\d.]+ s \([\d.]+ s waited for it\)"
+    assert len(compiled) == 2 and all(re.fullmatch(pattern, ln) for ln in compiled), compiled
     assert int(ts.iteration) == always.iterations_per_chunk < always.iterations  # stopped after the first check
     assert hist[-1]["time_to_target_s"] > 0 and "time_to_target_s" not in hist[0]
     never = point_config(target_noise_success=None, target_adversary_success=None)
@@ -342,6 +349,41 @@ def test_time_to_target_is_logged_and_stop_at_target_ends_the_run(tmp_path):
     assert [r.get("time_to_target_s", "absent") for r in rows] == ["absent", None, "absent", None]
     summary = train_cli.run_summary(hist, [(0.5, 0)], int(ts.iteration), int(ts.env_steps), 1.0, 8)
     assert summary["time_to_target_s"] is None and summary["members"][0]["noise_success"] == checked[-1]["check/noise"]
+
+
+def test_programs_compile_in_the_background_for_the_shapes_of_arguments_donated_since():
+    x = jnp.arange(6.0).reshape(2, 3)
+    double = jax.jit(lambda a: 2 * a, donate_argnums=0)
+    def broken(a):
+        raise ValueError("does not trace")
+    futures = host.compile_in_background([(double, (x,)), (jax.jit(broken), (x,)), (jax.jit(jnp.sum), (x,))])
+    expected = np.asarray(x)
+    y = x + 1
+    x.delete()  # the example argument is gone before (or while) it compiles, as a donated one is
+    compiled, seconds = futures[0].result(timeout=120)
+    assert seconds >= 0
+    np.testing.assert_array_equal(np.asarray(compiled(jnp.array(y))), 2 * (expected + 1))  # (donates its copy)
+    with pytest.raises(ValueError, match="does not trace"):  # a failure reaches whoever waits, the next job runs
+        futures[1].result(timeout=120)
+    assert float(futures[2].result(timeout=120)[0](y)) == float((expected + 1).sum())
+    with pytest.raises(TypeError):  # compiled for [2, 3] float32: another shape is refused, not recompiled
+        compiled(jnp.ones((3, 2)))
+    assert host.shapes_of({"k": jax.random.key(0), "x": jnp.ones(2)})["x"] == jax.ShapeDtypeStruct(
+        (2,), jnp.float32, sharding=jnp.ones(2).sharding)
+
+
+@pytest.mark.slow
+def test_population_run_compiles_beside_its_warm_up_and_checks_every_member(tmp_path):
+    cfg = point_config(iterations=2, target_noise_success=0.0, target_adversary_success=None)
+    lines = []
+    ts, hist, *_ = train_cli.train(cfg, str(tmp_path / "p"), members=((0.5, 0), (0.5, 1)), target_episodes=4,
+                                   quiet=True, log=lines.append)
+    assert [ln.split(" in ")[0] for ln in lines if "compiled" in ln] == ["compiled the training chunk"]  # quiet
+    assert np.asarray(ts.iteration).tolist() == [2, 2]
+    checked = [r for r in hist if "time_to_target_s" in r]
+    assert sorted(r["member"] for r in checked) == [0, 1] and all(r["time_to_target_s"] > 0 for r in checked)
+    params = np.asarray(jax.tree.leaves(ts.pro.actor_params)[0])
+    assert not np.array_equal(params[0], params[1])  # two seeds, two protagonists
 
 
 def test_population_time_to_target_is_when_the_last_member_got_there():
