@@ -3,7 +3,8 @@ an evaluate.py JSON so that the MJX side (a GPU evaluation, say) need not be run
 
 For every policy in the JSON (its `run` names the protagonist export; the adversary is the export beside it,
 or `--adversary`), every disturbed cell (uniform noise and the adversary, alpha > 0) runs on ROBEL 0.1.2's model
-(`python -m envs.robel` fetches it) with the same number of episodes, and the mean |ROBEL - MJX| is reported.
+(`python -m envs.robel` fetches it) with the same number of episodes, and the mean |ROBEL - MJX| is reported,
+with each cell over the table's policies (mean, sample std, bootstrap interval, min, max; `over_runs`).
 
     python benchmarks/robel_table.py results/dclaw_pop_contacts_h200/table1_pop_sac.json \
         --runs results/dclaw_pop_contacts_h200/pop --adversary ADV.npz --out robel_vs_mjx_sac.json
@@ -32,6 +33,32 @@ def run_cell(cell) -> dict:
     dist = Disturbance(row["source"], row["alpha"], adv, np.random.default_rng(seed))
     c = mujoco_c_episodes(load_policy(pro_path), dist, row["episodes_robel"], model="robel")
     return {**row, "robel": c["success_once"]}
+
+
+def over_runs(rows) -> list:
+    """Per (source, alpha), both models' success over the table's policies (its seeds): spread() of the MJX
+    and of the ROBEL rates and of each policy's gap |ROBEL - MJX|, in table order."""
+    from advjax.evaluation import spread
+
+    cells = {}
+    for r in rows:
+        cells.setdefault((r["source"], r["alpha"]), []).append(r)
+    return [{"source": source, "alpha": alpha, "runs": len(group),
+             "mjx": spread([r["mjx"] for r in group]), "robel": spread([r["robel"] for r in group]),
+             "abs_diff": spread([abs(r["robel"] - r["mjx"]) for r in group])}
+            for (source, alpha), group in cells.items()]
+
+
+def format_over_runs(cells) -> str:
+    """over_runs() as a Markdown table: MJX and ROBEL per cell, each as evaluate.py's seed cells."""
+    from advjax.evaluation import SPREAD_HEADER, spread_cell
+
+    lines = [f"| disturbance | alpha | policies | MJX: {SPREAD_HEADER} | ROBEL's model | mean abs diff |",
+             "|---|---:|---:|---|---|---:|"]
+    for c in cells:
+        lines.append(f"| {c['source']} | {c['alpha']} | {c['runs']} | {spread_cell(c['mjx'])} | "
+                     f"{spread_cell(c['robel'])} | {100 * c['abs_diff']['mean']:.1f} |")
+    return "\n".join(lines)
 
 
 def main(argv=None):
@@ -82,9 +109,11 @@ def main(argv=None):
             rows.append(run_cell(cell))
             print(json.dumps(rows[-1]), flush=True)
     gaps = [abs(r["robel"] - r["mjx"]) for r in rows]
-    out = {"table": args.table, "cells": rows, "mean_abs_diff": float(100 * np.mean(gaps)) if gaps else None}
+    out = {"table": args.table, "cells": rows, "mean_abs_diff": float(100 * np.mean(gaps)) if gaps else None,
+           "over_runs": over_runs(rows)}
     with open(args.out, "w") as f:
         json.dump(out, f, indent=1)
+    print(format_over_runs(out["over_runs"]))
     print(f"mean |ROBEL - MJX| over {len(rows)} disturbed cells: {out['mean_abs_diff']:.1f} points")
 
 

@@ -183,3 +183,20 @@ def test_robel_gap_averages_disturbed_cells_only():
     entry = {"alphas": [0.0, 0.5, 0.8], "zero": cell([0.0] * 3, [1.0] * 3),
              "random": cell([1.0, 0.9, 0.5], [1.0, 1.0, 0.7]), "adversary": cell([0.2, 0.4, 0.1], [0.2, 0.4, 0.2])}
     assert reports.robel_gap(entry) == pytest.approx(100 * (0.1 + 0.2 + 0.0 + 0.1) / 4)
+
+
+def test_robel_table_summarises_each_cell_over_the_policies_with_the_sample_std():
+    from benchmarks import robel_table
+
+    def row(run, source, alpha, mjx, robel):
+        return {"run": run, "source": source, "alpha": alpha, "mjx": mjx, "robel": robel}
+    rows = [row("a", "random", 0.8, 0.9, 0.7), row("a", "adversary", 0.5, 0.4, 0.5),
+            row("b", "random", 0.8, 0.5, 0.6), row("b", "adversary", 0.5, 0.2, 0.2)]
+    cells = robel_table.over_runs(rows)
+    assert [(c["source"], c["alpha"], c["runs"]) for c in cells] == [("random", 0.8, 2), ("adversary", 0.5, 2)]
+    noise = cells[0]
+    assert np.isclose(noise["mjx"]["mean"], 0.7) and np.isclose(noise["mjx"]["std"], np.std([0.9, 0.5], ddof=1))
+    assert np.isclose(noise["robel"]["mean"], 0.65) and np.isclose(noise["abs_diff"]["mean"], 0.15)
+    assert noise["mjx"]["min"] == 0.5 and noise["mjx"]["max"] == 0.9 and noise["mjx"]["n"] == 2
+    table = robel_table.format_over_runs(cells)
+    assert "| random | 0.8 | 2 | 70% +- 28" in table and table.splitlines()[-1].endswith("| 5.0 |")
