@@ -27,12 +27,9 @@ def timed(call, state, repeats: int) -> dict:
     """{best_s, worst_s} of call(state, key) over `repeats` calls after a first (compiling) one."""
     import jax
 
-    jax.block_until_ready(call(state, jax.random.key(0)))
-    seconds = []
-    for i in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(call(state, jax.random.key(i + 1)))
-        seconds.append(time.perf_counter() - t0)
+    from benchmarks.env_throughput import call_seconds  # after cpu_pool.configure(): it imports train.py
+
+    _, seconds = call_seconds(lambda i: call(state, jax.random.key(i)), repeats)
     return {"best_s": min(seconds), "worst_s": max(seconds)}
 
 

@@ -49,15 +49,21 @@ def make_rollout(env, steps):
     return jax.jit(rollout, donate_argnums=0)
 
 
-def time_calls(call, repeats):
-    """(seconds of call(1), which compiles; best seconds of call(2), ..., call(1 + repeats)), each call's
-    result blocked on."""
+def call_seconds(call, repeats):
+    """(seconds of call(1), which compiles; [seconds of call(2), ..., call(1 + repeats)]), each call's result
+    blocked on."""
     def timed(i):
         t0 = time.perf_counter()
         jax.block_until_ready(call(i))
         return time.perf_counter() - t0
 
-    return timed(1), min(timed(2 + i) for i in range(repeats))
+    return timed(1), [timed(2 + i) for i in range(repeats)]
+
+
+def time_calls(call, repeats):
+    """(seconds of call(1), which compiles; best seconds of the `repeats` calls after it) (call_seconds)."""
+    first, seconds = call_seconds(call, repeats)
+    return first, min(seconds)
 
 
 def parse_profile(task: str, text: str):
