@@ -121,22 +121,20 @@ class TargetWatch:
     def __init__(self, env, cfg, episodes: int, n_members: int, population: bool, clock_start: float, log=None):
         self.cfg, self.episodes, self.clock_start, self.log = cfg, episodes, clock_start, log
         self.check = make_target_check(env, cfg, episodes, population)
-        self._logged = False
         self.compiled = None  # a Future of the compiled check where it compiles beside the first chunk (train())
         self.times = [None] * n_members
 
     def __call__(self, ts) -> list:
         """Each member's metrics-row fields: check/<condition> success rates and time_to_target_s (None
         until reached)."""
-        check = self.check
-        if self.compiled is not None:
+        if self.compiled is not None:  # the first check: wait for its compiled program, then always use it
             t0 = time.perf_counter()
-            check, seconds = self.compiled.result()
-            if self.log is not None and not self._logged:
+            self.check, seconds = self.compiled.result()
+            self.compiled = None
+            if self.log is not None:
                 self.log(f"compiled the target check in {seconds:.1f} s ({time.perf_counter() - t0:.1f} s waited "
                          f"for it)")
-            self._logged = True
-        rates = jax.device_get(check(*check_args(ts)))
+        rates = jax.device_get(self.check(*check_args(ts)))
         now = time.perf_counter() - self.clock_start
         met = np.atleast_1d(target_met(self.cfg, rates))
         self.times = [now if t is None and m else t for t, m in zip(self.times, met)]
@@ -221,7 +219,8 @@ def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, 
 
 # ---- compiling beside running -----------------------------------------------------------------------------------
 def shapes_of(tree):
-    """`tree`'s arrays as jax.ShapeDtypeStruct (shape, dtype, sharding, weak type): what a program compiles for."""
+    """`tree`'s arrays (or ShapeDtypeStructs) as jax.ShapeDtypeStruct (shape, dtype, sharding, weak type): what a
+    program compiles for."""
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding,
                                                        weak_type=getattr(x, "weak_type", False)), tree)
 
@@ -339,14 +338,14 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print):
         multihost_utils.sync_global_devices("advjax train: run directory checked")
     members = opts.members
     ts = initial_state(cfg, opts, ckpts, mesh, init, log)
+    compiled_for = shapes_of(ts)
     watch = None
-    jobs = [(jax.jit(train_chunk, donate_argnums=0), (ts,))]
+    jobs = [(jax.jit(train_chunk, donate_argnums=0), (compiled_for,))]
     if opts.target_episodes:
         watch = TargetWatch(env, cfg, opts.target_episodes, len(members) if members else 1, bool(members),
                             clock_start, None if opts.quiet else log)
-        jobs.append((watch.check, check_args(ts)))
+        jobs.append((watch.check, check_args(compiled_for)))
     compiling = compile_in_background(jobs)
-    compiled_for = shapes_of(ts)
     if not opts.resume:
         ts = warm_up(env, cfg, opts, ts, primary, warmup, log)
     t0 = time.perf_counter()
