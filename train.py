@@ -234,6 +234,19 @@ def train(cfg, run_dir: str, log=print, **options):
 
 def main(argv=None):
     started = time.perf_counter()  # time to target counts from here
+    run_dir = []  # the run's directory, once known
+
+    def interrupted() -> str:
+        if not run_dir:
+            return "interrupted before the run started; nothing was written"
+        where = run_dir[0]
+        step = checkpoint.latest_saved_step(where)
+        if step is None and not os.path.exists(os.path.join(where, "config.json")):
+            return f"interrupted before the run started; nothing was written to {where} (run the same command again)"
+        if step is None:
+            return (f"interrupted before the first checkpoint; --resume {where} trains it again from the "
+                    "beginning")
+        return f"interrupted; {where} keeps its checkpoint of iteration {step} (continue with --resume {where})"
 
     def body():
         args = parse_args(argv)
@@ -242,9 +255,11 @@ def main(argv=None):
             jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU collectives; GPUs use NCCL
             jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
         cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
-        host.run(*run_setup(args, started))
+        cfg, opts = run_setup(args, started)
+        run_dir.append(opts.run_dir)
+        host.run(cfg, opts)
 
-    return cli.exit_status(body, "interrupted; the last checkpoint is kept (continue with --resume)")
+    return cli.exit_status(body, interrupted)
 
 
 if __name__ == "__main__":

@@ -86,6 +86,17 @@ def _to_tree(ts: TrainState, include_buffer: bool) -> dict:
     return tree
 
 
+def latest_saved_step(run_dir: str) -> int | None:
+    """The step (iteration) of the newest finished checkpoint in `run_dir/checkpoints`, or None where there is
+    none; reads only the directory names (orbax names a finished one by its step, one in progress otherwise)."""
+    try:
+        names = os.listdir(os.path.join(run_dir, "checkpoints"))
+    except OSError:
+        return None
+    steps = [int(n) for n in names if n.isdigit()]
+    return max(steps, default=None)
+
+
 class Checkpoints:
     """Orbax checkpoints of a TrainState in `run_dir/checkpoints`, keeping the last `keep`."""
 

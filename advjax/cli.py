@@ -51,10 +51,10 @@ class UsageError(Exception):
     """Bad input: reported as one line, exit status 2."""
 
 
-def exit_status(body: Callable[[], Any], interrupted: str = "interrupted") -> int:
+def exit_status(body: Callable[[], Any], interrupted: str | Callable[[], str] = "interrupted") -> int:
     """Runs a command-line tool's `body()` and returns its exit status: 0; 2 with a one-line `error: ...` for a
     UsageError (bad input); 1 for a ValueError or FloatingPointError (a corrupt file, NaN in training); 130
-    with the line `interrupted` on Ctrl-C."""
+    with the line `interrupted` (or what `interrupted()` returns then) on Ctrl-C."""
     try:
         body()
     except UsageError as e:
@@ -64,7 +64,7 @@ def exit_status(body: Callable[[], Any], interrupted: str = "interrupted") -> in
         print(f"error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(interrupted, file=sys.stderr)
+        print(interrupted() if callable(interrupted) else interrupted, file=sys.stderr)
         return 130
     return 0
 

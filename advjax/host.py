@@ -337,6 +337,9 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print):
     if jax.process_count() > 1:  # every process has checked the run directory before process 0 writes
         multihost_utils.sync_global_devices("advjax train: run directory checked")
     members = opts.members
+    if opts.resume and ckpts.latest_step() is None:  # stopped before its first checkpoint: nothing to lose
+        log(f"{opts.run_dir} has no checkpoint yet; training it from the beginning with its saved config")
+        opts = dataclasses.replace(opts, resume=False)
     ts = initial_state(cfg, opts, ckpts, mesh, init, log)
     compiled_for = shapes_of(ts)
     watch = None
@@ -362,7 +365,8 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print):
         watch.compiled = compiling[1]
     started = time.perf_counter()  # the time limit counts from here
     writer = SummaryWriter(opts.run_dir) if primary else None
-    with open(os.path.join(opts.run_dir, "metrics.jsonl") if primary else os.devnull, "a") as jsonl:
+    metrics = os.path.join(opts.run_dir, "metrics.jsonl") if primary else os.devnull
+    with open(metrics, "a" if opts.resume else "w") as jsonl:  # a fresh start drops rows of no checkpoint
         loop = _Loop(cfg, opts, env, log, primary, jsonl, writer)
         ts = run_chunks(loop, ts, chunk, ckpts, watch, started)
     if primary:

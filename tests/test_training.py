@@ -157,6 +157,17 @@ def test_same_seed_same_metrics_and_resume_equals_uninterrupted(tmp_path):
     _, first, *_ = train_cli.train(cfg, d, max_chunks=1, quiet=True, log=lambda *a: None)
     ts_d, second, *_ = train_cli.train(cfg, d, resume=True, quiet=True, log=lambda *a: None)
     assert key(first + second) == key(hist_a)
+    # Stopped before its first checkpoint (config.json and a partial metrics row written): --resume trains it
+    # from the beginning, to the straight run's metrics, and keeps no row of the stopped attempt.
+    e = tmp_path / "e"
+    e.mkdir()
+    (e / "config.json").write_text((tmp_path / "a" / "config.json").read_text())
+    (e / "metrics.jsonl").write_text('{"iteration": 1.0, "stopped": true}\n')
+    lines = []
+    _, hist_e, *_ = train_cli.train(cfg, str(e), resume=True, quiet=True, log=lines.append)
+    assert key(hist_e) == key(hist_a) and any("no checkpoint yet" in line for line in lines)
+    rows = [json.loads(r) for r in (e / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == len(hist_a) and not any("stopped" in r for r in rows)
     assert leaves_equal(
         (ts_d.pro, ts_d.adv, ts_d.buffer, jax.random.key_data(ts_d.key)),
         (ts_a.pro, ts_a.adv, ts_a.buffer, jax.random.key_data(ts_a.key)))
@@ -756,6 +767,43 @@ def test_exit_status_maps_each_failure_to_one_line_and_its_code(capsys):
         assert capsys.readouterr().err == err
     with pytest.raises(KeyError):  # a bug is not bad input: it keeps its traceback
         cli.exit_status(raises(KeyError("k")))
+
+
+def test_ctrl_c_says_whether_a_checkpoint_was_kept_and_how_to_continue(tmp_path, monkeypatch, capsys):
+    run_dir = str(tmp_path / "run")
+
+    def interrupt_after(steps):
+        def run(cfg, opts):
+            assert opts.run_dir == run_dir
+            for step in steps:  # what orbax leaves: finished checkpoints by step, one in progress otherwise
+                os.makedirs(os.path.join(run_dir, "checkpoints", step))
+            raise KeyboardInterrupt
+        return run
+
+    argv = ["--task", "PointReach", "--preset", "tiny", "--out", run_dir, "--quiet"]
+    monkeypatch.setattr(train_cli.host, "run", interrupt_after([]))
+    assert train_cli.main(argv) == 130  # before config.json: the same command starts it
+    err = capsys.readouterr().err.strip()
+    assert "nothing was written" in err and "same command" in err and "--resume" not in err and "\n" not in err
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
+        f.write("{}")
+    argv = ["--resume", run_dir, "--quiet"]
+    monkeypatch.setattr(train_cli, "run_setup", lambda args, started: (None, train_cli.RunOptions(run_dir)))
+    monkeypatch.setattr(train_cli.host, "run", interrupt_after(["8.orbax-checkpoint-tmp-1"]))
+    assert train_cli.main(argv) == 130  # config.json but no finished checkpoint: --resume starts it again
+    assert capsys.readouterr().err.strip() == (f"interrupted before the first checkpoint; --resume {run_dir} "
+                                               "trains it again from the beginning")
+    monkeypatch.setattr(train_cli.host, "run", interrupt_after(["4", "16"]))
+    assert train_cli.main(argv) == 130
+    assert capsys.readouterr().err.strip() == (f"interrupted; {run_dir} keeps its checkpoint of iteration 16 "
+                                               f"(continue with --resume {run_dir})")
+
+    def setup_interrupted(args, started):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(train_cli, "run_setup", setup_interrupted)  # before the run directory is known
+    assert train_cli.main(argv) == 130
+    assert "before the run started" in capsys.readouterr().err
 
 
 def test_field_comments_and_flag_types_of_any_dataclass():
