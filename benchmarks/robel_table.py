@@ -4,7 +4,10 @@ an evaluate.py JSON so that the MJX side (a GPU evaluation, say) need not be run
 For every policy in the JSON (its `run` names the protagonist export; the adversary is the export beside it,
 or `--adversary`), every disturbed cell (uniform noise and the adversary, alpha > 0) runs on ROBEL 0.1.2's model
 (`python -m envs.robel` fetches it) with the same number of episodes, and the mean |ROBEL - MJX| is reported,
-with each cell over the table's policies (mean, sample std, bootstrap interval, min, max; `over_runs`).
+with each cell over the table's policies (mean, sample std, bootstrap interval, min, max; `over_runs`), and
+next to it the gap that sampling alone would give (`sampling_floor`): the expected |ROBEL - MJX| of each cell
+if both models had the cell's pooled success rate, with each side's number of episodes. `--summarise OUT`
+prints an earlier output's table and both figures again without running anything.
 
     python benchmarks/robel_table.py results/dclaw_pop_contacts_h200/table1_pop_sac.json \
         --runs results/dclaw_pop_contacts_h200/pop --adversary ADV.npz --out robel_vs_mjx_sac.json
@@ -14,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 
@@ -33,6 +37,30 @@ def run_cell(cell) -> dict:
     dist = Disturbance(row["source"], row["alpha"], adv, np.random.default_rng(seed))
     c = mujoco_c_episodes(load_policy(pro_path), dist, row["episodes_robel"], model="robel")
     return {**row, "robel": c["success_once"]}
+
+
+def sampling_floor(rate: float, n_a: int, n_b: int) -> float:
+    """E|A/n_a - B/n_b| for independent A ~ Binomial(n_a, rate) and B ~ Binomial(n_b, rate): the mean gap of a
+    cell between two models that have the same success rate, from their finite episodes alone."""
+    def pmf(n):
+        k = np.arange(n + 1)
+        if rate <= 0 or rate >= 1:
+            return (k == (n if rate >= 1 else 0)).astype(float)
+        log_choose = np.array([math.lgamma(n + 1) - math.lgamma(i + 1) - math.lgamma(n - i + 1) for i in k])
+        return np.exp(log_choose + k * math.log(rate) + (n - k) * math.log1p(-rate))
+    a, b = pmf(n_a), pmf(n_b)
+    gap = np.abs(np.arange(n_a + 1)[:, None] / n_a - np.arange(n_b + 1)[None, :] / n_b)
+    return float(a @ gap @ b)
+
+
+def floor_of(rows) -> float:
+    """The mean sampling_floor over `rows` (each at its pooled rate and both sides' episodes), in points."""
+    floors = []
+    for r in rows:
+        n_a, n_b = r["episodes_mjx"], r["episodes_robel"]
+        rate = (round(r["mjx"] * n_a) + round(r["robel"] * n_b)) / (n_a + n_b)
+        floors.append(sampling_floor(rate, n_a, n_b))
+    return float(100 * np.mean(floors))
 
 
 def over_runs(rows) -> list:
@@ -63,7 +91,9 @@ def format_over_runs(cells) -> str:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("table", help="an evaluate.py JSON of DClawTurnFixed policies")
+    p.add_argument("table", nargs="?", help="an evaluate.py JSON of DClawTurnFixed policies")
+    p.add_argument("--summarise", metavar="OUT", default=None,
+                   help="print the table, the mean gap and its sampling floor of an earlier --out JSON; run nothing")
     p.add_argument("--runs", default="runs", help="the folder the JSON's run paths call runs/ (default runs)")
     p.add_argument("--adversary", default=None, help="adversary export for every policy (default: its own)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per cell (default: the JSON's)")
@@ -71,8 +101,19 @@ def main(argv=None):
     p.add_argument("--adversary-alphas", default="0.5,0.8",
                    help="the adversary's cells (default 0.5,0.8; noise runs at every alpha > 0 of the table)")
     p.add_argument("--jobs", type=int, default=1, help="cells run at once, one process each (default 1)")
-    p.add_argument("--out", required=True, help="JSON of the cells and the mean gap")
+    p.add_argument("--out", help="JSON of the cells and the mean gap")
     args = p.parse_args(argv)
+    if args.summarise:
+        try:
+            saved = json.load(open(args.summarise))
+            rows = saved["cells"] if isinstance(saved, dict) else saved  # older outputs: the list of cells
+            rows = [{**r, "run": r.get("run", r.get("member"))} for r in rows]
+            [(r["mjx"], r["robel"], r["episodes_mjx"], r["episodes_robel"]) for r in rows]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            sys.exit(f"error: {args.summarise} is not a robel_table.py output ({e}); give the JSON its --out wrote")
+        return summarise(rows)
+    if not args.table or not args.out:
+        p.error("give an evaluate.py JSON and --out (or --summarise OUT)")
     from envs import robel
 
     try:
@@ -110,11 +151,34 @@ def main(argv=None):
             print(json.dumps(rows[-1]), flush=True)
     gaps = [abs(r["robel"] - r["mjx"]) for r in rows]
     out = {"table": args.table, "cells": rows, "mean_abs_diff": float(100 * np.mean(gaps)) if gaps else None,
-           "over_runs": over_runs(rows)}
+           "sampling_floor": floor_of(rows) if rows else None, "over_runs": over_runs(rows)}
     with open(args.out, "w") as f:
         json.dump(out, f, indent=1)
-    print(format_over_runs(out["over_runs"]))
-    print(f"mean |ROBEL - MJX| over {len(rows)} disturbed cells: {out['mean_abs_diff']:.1f} points")
+    summarise(rows)
+
+
+BAR_CELLS = {("random", 0.5), ("random", 0.8), ("random", 1.0), ("adversary", 0.5), ("adversary", 0.8)}  # Table I's
+
+
+def summarise(rows) -> dict:
+    """Prints over_runs(rows) as a table, then the mean |ROBEL - MJX| and its sampling floor over all the rows
+    and over Table I's disturbed cells (BAR_CELLS); returns {"all": ..., "table1": ...} of both figures."""
+    if not rows:
+        sys.exit("error: no disturbed cells to summarise")
+    print(format_over_runs(over_runs(rows)))
+    out = {}
+    for name, group in (("all", rows), ("table1", [r for r in rows if (r["source"], r["alpha"]) in BAR_CELLS])):
+        if not group:
+            continue
+        gap = float(100 * np.mean([abs(r["robel"] - r["mjx"]) for r in group]))
+        out[name] = {"cells": len(group), "mean_abs_diff": gap, "sampling_floor": floor_of(group)}
+        episodes = sorted({(r["episodes_mjx"], r["episodes_robel"]) for r in group})
+        which = ("disturbed cells" if name == "all"
+                 else "cells of Table I's bar (noise 0.5 / 0.8 / 1.0, adversary 0.5 / 0.8)")
+        print(f"mean |ROBEL - MJX| over {len(group)} {which}: {gap:.1f} points (episodes per cell, MJX / ROBEL: "
+              f"{', '.join(f'{a} / {b}' for a, b in episodes)}; sampling alone, at each cell's pooled rate: "
+              f"{out[name]['sampling_floor']:.1f} points)")
+    return out
 
 
 if __name__ == "__main__":

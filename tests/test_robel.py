@@ -200,3 +200,29 @@ def test_robel_table_summarises_each_cell_over_the_policies_with_the_sample_std(
     assert noise["mjx"]["min"] == 0.5 and noise["mjx"]["max"] == 0.9 and noise["mjx"]["n"] == 2
     table = robel_table.format_over_runs(cells)
     assert "| random | 0.8 | 2 | 70% +- 28" in table and table.splitlines()[-1].endswith("| 5.0 |")
+
+
+def test_sampling_floor_is_the_exact_expected_gap_of_two_models_with_one_rate(capsys):
+    from benchmarks import robel_table
+
+    floor = robel_table.sampling_floor
+    for p in (0.1, 0.5, 0.9):  # one episode each: the gap is 1 exactly when the two outcomes differ
+        assert np.isclose(floor(p, 1, 1), 2 * p * (1 - p))
+    assert np.isclose(floor(0.5, 1, 2), 0.5)  # by enumeration: |A - B/2| over A ~ B(1, .5), B ~ B(2, .5)
+    assert floor(0.0, 100, 100) == 0 and floor(1.0, 100, 400) == 0
+    sampled = np.random.default_rng(0).binomial(100, 0.7, (200_000, 2)) / 100  # two models, one rate
+    assert np.isclose(floor(0.7, 100, 100), np.mean(np.abs(sampled[:, 0] - sampled[:, 1])), atol=2e-3)
+    assert 0.45 < floor(0.5, 400, 400) / floor(0.5, 100, 100) < 0.55  # four times the episodes: half the floor
+
+    def row(source, alpha, mjx, robel, n=100):
+        return {"run": "a", "source": source, "alpha": alpha, "mjx": mjx, "robel": robel, "episodes_mjx": n,
+                "episodes_robel": n}
+    rows = [row("random", 0.05, 1.0, 0.5), row("random", 0.8, 0.9, 0.8), row("adversary", 0.8, 0.5, 0.5),
+            row("adversary", 1.0, 0.0, 0.9)]
+    out = robel_table.summarise(rows)
+    assert out["all"]["cells"] == 4 and np.isclose(out["all"]["mean_abs_diff"], 100 * (0.5 + 0.1 + 0 + 0.9) / 4)
+    table1 = out["table1"]  # only Table I's bar cells: alpha 0.05 and the adversary at 1.0 left out
+    assert table1["cells"] == 2 and np.isclose(table1["mean_abs_diff"], 5.0)
+    expected = 100 * (floor(0.85, 100, 100) + floor(0.5, 100, 100)) / 2
+    assert np.isclose(table1["sampling_floor"], expected)
+    assert f"sampling alone, at each cell's pooled rate: {expected:.1f} points" in capsys.readouterr().out
