@@ -234,12 +234,11 @@ def train(cfg, run_dir: str, log=print, **options):
 
 def main(argv=None):
     started = time.perf_counter()  # time to target counts from here
-    run_dir = []  # the run's directory, once known
+    where = None  # the run's directory, once known
 
     def interrupted() -> str:
-        if not run_dir:
+        if where is None:
             return "interrupted before the run started; nothing was written"
-        where = run_dir[0]
         step = checkpoint.latest_saved_step(where)
         if step is None and not os.path.exists(os.path.join(where, "config.json")):
             return f"interrupted before the run started; nothing was written to {where} (run the same command again)"
@@ -249,6 +248,7 @@ def main(argv=None):
         return f"interrupted; {where} keeps its checkpoint of iteration {step} (continue with --resume {where})"
 
     def body():
+        nonlocal where
         args = parse_args(argv)
         compile_cache.configure(enabled=not args.no_compile_cache)
         if args.distributed or args.coordinator or args.num_processes is not None or args.process_id is not None:
@@ -256,7 +256,7 @@ def main(argv=None):
             jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
         cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
         cfg, opts = run_setup(args, started)
-        run_dir.append(opts.run_dir)
+        where = opts.run_dir
         host.run(cfg, opts)
 
     return cli.exit_status(body, interrupted)

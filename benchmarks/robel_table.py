@@ -107,10 +107,13 @@ def main(argv=None):
         try:
             saved = json.load(open(args.summarise))
             rows = saved["cells"] if isinstance(saved, dict) else saved  # older outputs: the list of cells
-            rows = [{**r, "run": r.get("run", r.get("member"))} for r in rows]
-            [(r["mjx"], r["robel"], r["episodes_mjx"], r["episodes_robel"]) for r in rows]
+            missing = {k for r in rows for k in ("source", "alpha", "mjx", "robel", "episodes_mjx", "episodes_robel")
+                       if k not in r}
         except (OSError, ValueError, KeyError, TypeError) as e:
             sys.exit(f"error: {args.summarise} is not a robel_table.py output ({e}); give the JSON its --out wrote")
+        if missing:
+            sys.exit(f"error: {args.summarise}'s cells lack {', '.join(sorted(missing))}; give the JSON its --out "
+                     "wrote")
         return summarise(rows)
     if not args.table or not args.out:
         p.error("give an evaluate.py JSON and --out (or --summarise OUT)")
@@ -149,36 +152,45 @@ def main(argv=None):
         for cell in cells:
             rows.append(run_cell(cell))
             print(json.dumps(rows[-1]), flush=True)
-    gaps = [abs(r["robel"] - r["mjx"]) for r in rows]
-    out = {"table": args.table, "cells": rows, "mean_abs_diff": float(100 * np.mean(gaps)) if gaps else None,
-           "sampling_floor": floor_of(rows) if rows else None, "over_runs": over_runs(rows)}
+    figures = gap_figures(rows)
+    every = figures.get("all", {})
+    out = {"table": args.table, "cells": rows, "mean_abs_diff": every.get("mean_abs_diff"),
+           "sampling_floor": every.get("sampling_floor"), "over_runs": over_runs(rows)}
     with open(args.out, "w") as f:
         json.dump(out, f, indent=1)
-    summarise(rows)
+    summarise(rows, figures)
 
 
 BAR_CELLS = {("random", 0.5), ("random", 0.8), ("random", 1.0), ("adversary", 0.5), ("adversary", 0.8)}  # Table I's
+WHICH = {"all": "disturbed cells", "table1": "cells of Table I's bar (noise 0.5 / 0.8 / 1.0, adversary 0.5 / 0.8)"}
 
 
-def summarise(rows) -> dict:
-    """Prints over_runs(rows) as a table, then the mean |ROBEL - MJX| and its sampling floor over all the rows
-    and over Table I's disturbed cells (BAR_CELLS); returns {"all": ..., "table1": ...} of both figures."""
+def gap_figures(rows) -> dict:
+    """{"all": ..., "table1": ...}: the cells, mean |ROBEL - MJX| (points), its sampling floor (floor_of) and
+    the (MJX, ROBEL) episode counts, over all `rows` and over Table I's disturbed cells (BAR_CELLS); a group
+    without rows is left out."""
+    figures = {}
+    for name, group in (("all", rows), ("table1", [r for r in rows if (r["source"], r["alpha"]) in BAR_CELLS])):
+        if group:
+            figures[name] = {"cells": len(group),
+                             "mean_abs_diff": float(100 * np.mean([abs(r["robel"] - r["mjx"]) for r in group])),
+                             "sampling_floor": floor_of(group),
+                             "episodes": sorted({(r["episodes_mjx"], r["episodes_robel"]) for r in group})}
+    return figures
+
+
+def summarise(rows, figures: dict | None = None) -> dict:
+    """Prints over_runs(rows) as a table, then `figures` (default gap_figures(rows)) one line per group;
+    returns the figures."""
     if not rows:
         sys.exit("error: no disturbed cells to summarise")
     print(format_over_runs(over_runs(rows)))
-    out = {}
-    for name, group in (("all", rows), ("table1", [r for r in rows if (r["source"], r["alpha"]) in BAR_CELLS])):
-        if not group:
-            continue
-        gap = float(100 * np.mean([abs(r["robel"] - r["mjx"]) for r in group]))
-        out[name] = {"cells": len(group), "mean_abs_diff": gap, "sampling_floor": floor_of(group)}
-        episodes = sorted({(r["episodes_mjx"], r["episodes_robel"]) for r in group})
-        which = ("disturbed cells" if name == "all"
-                 else "cells of Table I's bar (noise 0.5 / 0.8 / 1.0, adversary 0.5 / 0.8)")
-        print(f"mean |ROBEL - MJX| over {len(group)} {which}: {gap:.1f} points (episodes per cell, MJX / ROBEL: "
-              f"{', '.join(f'{a} / {b}' for a, b in episodes)}; sampling alone, at each cell's pooled rate: "
-              f"{out[name]['sampling_floor']:.1f} points)")
-    return out
+    figures = gap_figures(rows) if figures is None else figures
+    for name, f in figures.items():
+        print(f"mean |ROBEL - MJX| over {f['cells']} {WHICH[name]}: {f['mean_abs_diff']:.1f} points (episodes per "
+              f"cell, MJX / ROBEL: {', '.join(f'{a} / {b}' for a, b in f['episodes'])}; sampling alone, at each "
+              f"cell's pooled rate: {f['sampling_floor']:.1f} points)")
+    return figures
 
 
 if __name__ == "__main__":
