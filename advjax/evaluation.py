@@ -132,8 +132,12 @@ BOOTSTRAP_RESAMPLES = 10_000  # resamples of the seeds behind every 95 % interva
 def spread(values, axis=None) -> dict:
     """The spread of `values` over `axis` (all of them by default), as floats or lists: mean, std (the SAMPLE
     std, ddof 1; 0 for a single value), ci95_low / ci95_high (a 95 % percentile bootstrap interval of the mean:
-    BOOTSTRAP_RESAMPLES resamples with replacement along `axis`, a fixed generator), min, max and n (how many
-    values each statistic is over)."""
+    BOOTSTRAP_RESAMPLES resamples with replacement along `axis`, a fixed generator), ci95_t_low / ci95_t_high
+    (Student's t interval of the mean, t_interval), min, max and n (how many values each statistic is over).
+
+    At a few seeds the percentile bootstrap is narrower than its name: for normal values it covers the mean
+    about 75 % of the time at 3 values, 86 % at 5 and 91 % at 10 (tests/test_evaluate.py simulates it), since
+    it never reaches outside [min, max]. The t interval keeps 95 % there; compare methods with it."""
     v = np.asarray(values, np.float64)
     if axis is None:
         v, axis = v.reshape(-1), 0
@@ -141,13 +145,28 @@ def spread(values, axis=None) -> dict:
     n = v.shape[0]
     picks = np.random.default_rng(0).integers(0, n, size=(BOOTSTRAP_RESAMPLES, n))
     means = v[picks].mean(axis=1)  # [resamples, ...]
-    out = {"mean": v.mean(0), "std": v.std(0, ddof=1) if n > 1 else np.zeros(v.shape[1:]),
+    std = v.std(0, ddof=1) if n > 1 else np.zeros(v.shape[1:])
+    t_low, t_high = t_interval(v.mean(0), std, n)
+    out = {"mean": v.mean(0), "std": std,
            "ci95_low": np.percentile(means, 2.5, axis=0), "ci95_high": np.percentile(means, 97.5, axis=0),
-           "min": v.min(0), "max": v.max(0)}
+           "ci95_t_low": t_low, "ci95_t_high": t_high, "min": v.min(0), "max": v.max(0)}
     return {**{k: np.asarray(x).tolist() for k, x in out.items()}, "n": int(n)}
 
 
-SPREAD_HEADER = "mean +- sample std (95 % bootstrap interval of the mean) [min, max]"
+def t_interval(mean, std, n: int, level: float = 0.95):
+    """Student's t interval of the mean of n values with this mean and sample std: mean -+ t_(n-1) std / sqrt(n);
+    a single value is its own interval. Works from a spread() dict's mean, std and n alone."""
+    from scipy import stats
+
+    mean, std = np.asarray(mean, np.float64), np.asarray(std, np.float64)
+    if n < 2:
+        return mean, mean
+    half = stats.t.ppf(0.5 + level / 2, n - 1) * std / np.sqrt(n)
+    return mean - half, mean + half
+
+
+SPREAD_HEADER = ("mean +- sample std (95 % bootstrap interval of the mean; narrow at few seeds, the JSON has the t "
+                 "interval) [min, max]")
 
 
 def format_spread(mean, std, lo, hi, percent: bool = True, ci=None) -> str:
@@ -172,9 +191,22 @@ def spread_cells(s: dict, percent: bool = True) -> list[str]:
     return [spread_cell({k: s[k][i] for k in keys}, percent) for i in range(len(s["mean"]))]
 
 
+def one_trajectory_note(results: dict) -> str:
+    """The line under a table of a fixed-reset task ('' otherwise) naming its cells that are one trajectory
+    repeated (the protagonist acts deterministically; nothing else draws a random number there)."""
+    if not results.get("deterministic_reset"):
+        return ""
+    cells = ["the zero row"] + (["every alpha=0 cell"] if 0 in results.get("alphas", ()) else [])
+    if results.get("adversary_deterministic") and "adversary" in results:
+        cells.append("the adversary row (a deterministic adversary)")
+    named = f"{', '.join(cells[:-1])} and {cells[-1]}" if len(cells) > 1 else cells[0]
+    return (f"\n{named}: one trajectory repeated per policy (fixed reset, "
+            "deterministic protagonist), its episodes apart only by batch rounding; alpha 0.05 is the undisturbed read")
+
+
 def format_table(results: dict, metric: str = "success_once", row_names: dict | None = None) -> str:
     """A Markdown table: one row per disturbance source (named by `row_names` where given), one column per
-    alpha."""
+    alpha, and one_trajectory_note."""
     alphas = results["alphas"]
     lines = [f"| {results.get('algo', '')} {metric} | " + " | ".join(f"alpha={a:g}" for a in alphas) + " |",
              "|---|" + "---|" * len(alphas)]
@@ -184,7 +216,7 @@ def format_table(results: dict, metric: str = "success_once", row_names: dict | 
             fmt = cell_format(metric)
             name = (row_names or {}).get(source, source)
             lines.append(f"| {name} | " + " | ".join(fmt(v) for v in vals) + " |")
-    return "\n".join(lines)
+    return "\n".join(lines) + one_trajectory_note(results)
 
 
 MISMATCH_SCALES = (0.5, 0.75, 1.0, 1.5, 2.0)  # the RARL / Tessler et al. range for mass, applied to every field
@@ -258,7 +290,9 @@ def aggregate_seeds(results: list, metrics=("success_once", "success_final", "re
                  "alphas": members[0]["alphas"], "seeds": [m.get("seed") for m in members],
                  "runs": [m.get("run") for m in members],
                  "episodes": episodes.pop() if len(episodes) == 1 else sorted(episodes) or None,  # per cell
-                 "device": members[0].get("device")}
+                 "device": members[0].get("device"),
+                 "deterministic_reset": any(m.get("deterministic_reset") for m in members),
+                 "adversary_deterministic": any(m.get("adversary_deterministic") for m in members)}
         for source in ("zero", "random", "adversary"):
             if not all(source in m for m in members):
                 continue
@@ -292,7 +326,8 @@ def aggregate_exploit(exploits: list) -> dict | None:
             cell[metric] = spread([r[a][metric]["mean"] for r in rows])
         cell["random_success_once"] = spread([r[a]["random_success_once"] for r in rows])
         per_alpha.append(cell)
-    return {"budget": exploits[0]["budget"], "episodes": exploits[0]["episodes"], "per_alpha": per_alpha}
+    return {"budget": exploits[0]["budget"], "episodes": exploits[0]["episodes"], "per_alpha": per_alpha,
+            "greedy_one_trajectory": any(e.get("greedy_one_trajectory") for e in exploits)}
 
 
 def aggregate_valve_angles(valves: list) -> list:
@@ -316,4 +351,4 @@ def format_seed_table(entry: dict, metric: str = "success_once") -> str:
         if source in entry:
             lines.append(f"| {source} | " + " | ".join(spread_cells(entry[source][metric],
                                                                    metric.startswith("success"))) + " |")
-    return "\n".join(lines)
+    return "\n".join(lines) + one_trajectory_note(entry)

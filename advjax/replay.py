@@ -16,7 +16,7 @@ import jax.numpy as jnp
 
 from advjax import her
 from advjax.nstep import nstep_transitions
-from advjax.types import Objective, Replay, Role, Stored, Transition
+from advjax.types import Objective, Replay, Role, Stored, StoredOwnGamma, Transition
 
 PyTree = Any
 
@@ -100,30 +100,40 @@ def flat_replay(cfg, size, batch_split=lambda tree: tree) -> Replay:
         raise ValueError("the flat replay stores the protagonist's observations only; an adversary with its own "
                          "view needs a goal-conditioned task's episode buffer")
 
+    own_gamma = cfg.adversary.gamma != cfg.protagonist.gamma  # the adversary's window needs its own discounting
+    row_type = StoredOwnGamma if own_gamma else Stored
+
     def init():
         zeros = lambda n: jnp.zeros(n, jnp.float32)  # noqa: E731
-        example = Stored(obs=zeros(size.obs), a_pro=zeros(size.pro_action), a_adv=zeros(size.adv_action),
-                         reward=zeros(()), discount=zeros(()), next_obs=zeros(size.obs))
+        adv = dict(adv_reward=zeros(()), adv_discount=zeros(())) if own_gamma else {}
+        example = row_type(obs=zeros(size.obs), a_pro=zeros(size.pro_action), a_adv=zeros(size.adv_action),
+                           reward=zeros(()), discount=zeros(()), next_obs=zeros(size.obs), **adv)
         return init_replay(example, cfg.buffer_capacity)
 
+    def windows(r, gamma):
+        return nstep_transitions(r.obs, r.a_pro, r.reward, r.next_obs, r.terminated, cfg.n_step, gamma)
+
     def insert_rollout(buf, r) -> ReplayState:
-        n = nstep_transitions(r.obs, r.a_pro, r.reward, r.next_obs, r.terminated, cfg.n_step,
-                              cfg.protagonist.gamma)
-        rows = Stored(obs=n.obs, a_pro=n.action, a_adv=r.a_adv, reward=n.reward, discount=n.discount,
-                      next_obs=n.next_obs)
+        n = windows(r, cfg.protagonist.gamma)
+        adv = {}
+        if own_gamma:
+            n_adv = windows(r, cfg.adversary.gamma)
+            adv = dict(adv_reward=n_adv.reward, adv_discount=n_adv.discount)
+        rows = row_type(obs=n.obs, a_pro=n.action, a_adv=r.a_adv, reward=n.reward, discount=n.discount,
+                        next_obs=n.next_obs, **adv)
         count = r.reward.shape[0] * r.reward.shape[1]  # a whole rollout, or one burst of an interleaved one
         return insert(buf, batch_split(jax.tree.map(lambda x: x.reshape(count, *x.shape[2:]), rows)))
 
     def sample_for(buf, key, learner) -> Transition:
         if learner == Role.PRO:
             row = sample(buf, key, cfg.protagonist.batch_size)
-            action, reward = row.a_pro, row.reward
-        else:
-            row = sample(buf, key, cfg.adversary.batch_size)
-            action = row.a_adv
-            # Consistent: SAC on -r. Literal: the critic keeps the protagonist's reward r.
-            reward = -row.reward if cfg.adversary_objective == Objective.CONSISTENT else row.reward
-        return Transition(obs=row.obs, action=action, reward=reward, discount=row.discount, next_obs=row.next_obs)
+            return Transition(obs=row.obs, action=row.a_pro, reward=row.reward, discount=row.discount,
+                              next_obs=row.next_obs)
+        row = sample(buf, key, cfg.adversary.batch_size)
+        reward, discount = (row.adv_reward, row.adv_discount) if own_gamma else (row.reward, row.discount)
+        # Consistent: SAC on -r. Literal: the critic keeps the protagonist's reward r.
+        reward = -reward if cfg.adversary_objective == Objective.CONSISTENT else reward
+        return Transition(obs=row.obs, action=row.a_adv, reward=reward, discount=discount, next_obs=row.next_obs)
 
     return Replay(init=init, insert=insert_rollout, sample=sample_for)
 

@@ -10,6 +10,7 @@ pairings it fits.
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 
 import numpy as np
@@ -117,7 +118,8 @@ def table(ev, p: Pairing, alphas, seed: int) -> dict:
     res = _evaluate(ev, p, alphas, p.sources, seed)
     res.update(run=p.pro.source, task=p.cfg.task, algo=p.cfg.algo, train_alpha=p.cfg.alpha,
                adversary_deterministic=p.adversary_deterministic, adversary_from=p.adv.source if p.adv else None,
-               env_steps=p.pro.env_steps, seed=p.pro.seed)
+               env_steps=p.pro.env_steps, seed=p.pro.seed,
+               deterministic_reset=bool(getattr(p.env, "deterministic_reset", False)))
     return res
 
 
@@ -127,8 +129,9 @@ def alpha_sweep(ev, p: Pairing, alphas, seed: int) -> dict:
 
 
 def sweep_alphas(sweep_max: float, step: float) -> list:
-    """0, step, 2 step, ... up to sweep_max (rounded to 6 decimals, so that 0.1 steps stay 0.1 apart)."""
-    return [round(i * step, 6) for i in range(int(round(sweep_max / step)) + 1)]
+    """0, step, 2 step, ... up to sweep_max, never past it (rounded to 6 decimals, so that 0.1 steps stay 0.1
+    apart; the 1e-9 keeps a max that is a multiple of the step, such as 1.4 / 0.1, in)."""
+    return [round(i * step, 6) for i in range(int(math.floor(sweep_max / step + 1e-9)) + 1)]
 
 
 def valve_curves(ev, p: Pairing, alpha: float, seed: int) -> dict:

@@ -336,7 +336,7 @@ def _make_separate_update(actor: Actor, critic: Critics, opts: _Optimizers, targ
         return (actor_params, actor_opt_state, log_temperature, temperature_opt_state), metrics
 
     def skip_actor(state: AgentState, critic_params: Params, obs: jax.Array, key: jax.Array):
-        # Zeros keep the metric structure static; `actor_updated` says which steps are real.
+        # Zeros keep the metric structure static; `actor_updated` says which steps are real (mean_metrics).
         zero = jnp.zeros((), jnp.float32)
         params = (state.actor_params, state.actor_opt_state, state.log_temperature, state.temperature_opt_state)
         return params, {"actor_loss": zero, "temperature_loss": zero, "entropy": zero}
@@ -411,6 +411,17 @@ def _finish(state: AgentState, new: tuple, parts: dict, tau: float) -> tuple[Age
         "q_mean": jnp.mean(parts["q"]),
         "temperature": jnp.exp(log_temperature),
         "actor_updated": parts["actor_updated"].astype(jnp.float32),
-        **{k: parts[k] for k in ("actor_loss", "temperature_loss", "entropy")},
+        **{k: parts[k] for k in ACTOR_METRICS},
     }
     return new_state, metrics
+
+
+ACTOR_METRICS = ("actor_loss", "temperature_loss", "entropy")  # zero on the steps that skipped the actor
+
+
+def mean_metrics(metrics: Metrics) -> Metrics:
+    """The mean over a leading axis of updates' metrics; the actor's only over the updates that ran it."""
+    ran = metrics["actor_updated"]
+    count = jnp.maximum(jnp.sum(ran, axis=0), 1.0)
+    return {k: jnp.sum(v * ran, axis=0) / count if k in ACTOR_METRICS else jnp.mean(v, axis=0)
+            for k, v in metrics.items()}

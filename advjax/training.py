@@ -56,7 +56,7 @@ from advjax.acting import (Acting, agent_input, episode_summary, init_obs_stats,
                             update_obs_stats)
 from advjax.config import TrainConfig
 from advjax.replay import make_replay
-from advjax.sac import SAC, make_sac
+from advjax.sac import SAC, make_sac, mean_metrics
 from advjax.types import Replay, Role, Rollout, Schedule, Source, Trainer, TrainState
 
 
@@ -150,7 +150,7 @@ def learn(p: Parts, ts: TrainState, learner: Role, key: jax.Array, n_updates: in
         return sac.update(a, p.split(sample(k_sample)), k_update)
 
     agent, metrics = jax.lax.scan(body, agent, jax.random.split(key, n_updates))
-    metrics = jax.tree.map(jnp.mean, metrics)
+    metrics = mean_metrics(metrics)
     return (ts.replace(pro=agent) if learner == Role.PRO else ts.replace(adv=agent)), metrics
 
 
@@ -184,7 +184,8 @@ def interleaved(p: Parts, ts: TrainState, learner: Role, k_roll: jax.Array, k_le
 
     (ts, _), (r, losses) = jax.lax.scan(burst, (ts, p.acting.reset(k_reset)),
                                         (step_keys, jax.random.split(k_learn, bursts)))
-    return ts, jax.tree.map(lambda x: x.reshape(T, *x.shape[2:]), r), jax.tree.map(jnp.mean, losses)
+    # Each burst's actor_updated is the share of its updates that ran the actor: the weights across bursts.
+    return ts, jax.tree.map(lambda x: x.reshape(T, *x.shape[2:]), r), {w: mean_metrics(m) for w, m in losses.items()}
 
 
 def rollout_and_learn(p: Parts, ts: TrainState, learner: Role):

@@ -104,6 +104,15 @@ class Stored:
 
 
 @flax.struct.dataclass
+class StoredOwnGamma(Stored):
+    """A replay row whose window is also discounted with the adversary's own gamma (where it differs from the
+    protagonist's; otherwise rows are plain Stored, the layout of every earlier checkpoint)."""
+
+    adv_reward: jax.Array  # [] float32, n-step discounted protagonist reward under the adversary's gamma
+    adv_discount: jax.Array  # [] float32, the adversary's bootstrap multiplier
+
+
+@flax.struct.dataclass
 class ObsStats:
     """Each agent's observation statistics (running_statistics states, or anything with `mean` and `std`).
 

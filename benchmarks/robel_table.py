@@ -32,11 +32,26 @@ def run_cell(cell) -> dict:
     from advjax.policy import load_policy
     from advjax.sim2sim import mujoco_c_episodes
 
-    row, pro_path, adv_path, seed = cell
+    row, pro_path, adv_path, seed, adv_deterministic = cell
     adv = load_policy(adv_path) if adv_path else None
-    dist = Disturbance(row["source"], row["alpha"], adv, np.random.default_rng(seed))
+    dist = Disturbance(row["source"], row["alpha"], adv, np.random.default_rng(seed), deterministic=adv_deterministic)
     c = mujoco_c_episodes(load_policy(pro_path), dist, row["episodes_robel"], model="robel")
     return {**row, "robel": c["success_once"]}
+
+
+def local_path(path: str, runs: str) -> str:
+    """A path of the JSON on this machine: its leading runs/ read as the --runs folder."""
+    return os.path.join(runs, path[len("runs/"):]) if path.startswith("runs/") else path
+
+
+def adversary_of(res: dict, pro_path: str, runs: str) -> str:
+    """The adversary export the MJX cells of `res` ran against: its adversary_from (an export, or a run
+    directory's policy_adversary.npz), else the export beside the protagonist's."""
+    source = res.get("adversary_from")
+    if not source:
+        return pro_path.replace("protagonist", "adversary")
+    source = local_path(source, runs)
+    return source if source.endswith(".npz") else os.path.join(source, "policy_adversary.npz")
 
 
 def sampling_floor(rate: float, n_a: int, n_b: int) -> float:
@@ -126,10 +141,10 @@ def main(argv=None):
     adv_alphas = {float(a) for a in args.adversary_alphas.split(",")}
     cells = []
     for res in json.load(open(args.table)):
-        run = res["run"]
-        pro_path = os.path.join(args.runs, run[len("runs/"):]) if run.startswith("runs/") else run
-        adv_path = args.adversary or pro_path.replace("protagonist", "adversary")
+        pro_path = local_path(res["run"], args.runs)
+        adv_path = args.adversary or adversary_of(res, pro_path, args.runs)
         has_adv = os.path.exists(adv_path)
+        adv_deterministic = bool(res.get("adversary_deterministic", False))  # as the MJX cell acted
         for source in ("random", "adversary"):
             if source not in res or (source == "adversary" and not has_adv):
                 continue
@@ -139,7 +154,7 @@ def main(argv=None):
                 row = {"run": res["run"], "source": source, "alpha": alpha,
                        "episodes_robel": args.episodes or res[source]["episodes"],
                        "episodes_mjx": res[source]["episodes"], "mjx": res[source]["success_once"][i]}
-                cells.append((row, pro_path, adv_path if has_adv else None, args.seed))
+                cells.append((row, pro_path, adv_path if has_adv else None, args.seed, adv_deterministic))
     rows = []
     if args.jobs > 1:
         import multiprocessing

@@ -183,6 +183,7 @@ class DClawTurnFixed:
     name = "DClawTurnFixed"
     observation_size = 21
     action_size = 9
+    deterministic_reset = True  # every episode starts from the same state (greedy policies: one trajectory)
 
     def __init__(self, config: DClawTurnConfig):
         self.config = config

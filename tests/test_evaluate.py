@@ -299,6 +299,8 @@ def test_sweep_alphas_step_from_zero_to_the_max():
     assert reports.sweep_alphas(0.4, 0.2) == [0.0, 0.2, 0.4]
     alphas = reports.sweep_alphas(1.4, 0.1)
     assert len(alphas) == 15 and alphas[3] == 0.3 and alphas[-1] == 1.4
+    assert reports.sweep_alphas(1.0, 0.6) == [0.0, 0.6]  # a step that does not divide the max stops below it
+    assert reports.sweep_alphas(0.3, 0.1) == [0.0, 0.1, 0.2, 0.3]  # 0.3 / 0.1 = 2.9999999999999996
 
 
 # ---- the report functions, on a stand-in evaluator -------------------------------------------------------------
@@ -470,6 +472,45 @@ def test_spread_is_the_sample_std_with_a_bootstrap_interval_and_its_cells_say_so
     assert "4 seeds, 100 episodes per cell on cpu" in head and "sample std" in head and "bootstrap" in head
     lo, hi = round(100 * s["ci95_low"][0]), round(100 * s["ci95_high"][0])
     assert row.startswith(f"| random | 70% +- 26 ({lo}-{hi}) [40, 100] | 100% +- 0 (100-100) [100, 100]")
+
+
+def test_tables_of_a_fixed_reset_task_name_their_one_trajectory_cells():
+    from advjax.evaluation import aggregate_seeds, format_seed_table, format_table
+
+    def result(seed, **kw):
+        cells = {"success_once": [1.0, 0.5], "success_final": [1.0, 0.5], "return": [1.0, 0.0], "episodes": 10}
+        return {"task": "DClawTurnFixed", "algo": "sac", "train_alpha": 0.0, "env_steps": 5, "seed": seed,
+                "alphas": [0.0, 0.8], "zero": cells, "random": cells, "adversary": cells, **kw}
+    table = format_table(result(0, deterministic_reset=True, adversary_deterministic=True))
+    assert table.splitlines()[-1].startswith("the zero row, every alpha=0 cell and the adversary row (a "
+                                             "deterministic adversary): one trajectory repeated per policy")
+    sampled = format_table(result(0, deterministic_reset=True, adversary_deterministic=False, alphas=[0.5, 0.8]))
+    assert sampled.splitlines()[-1].startswith("the zero row: one trajectory")
+    assert "one trajectory" not in format_table(result(0, deterministic_reset=False))  # e.g. a random reset
+    group = aggregate_seeds([result(0, deterministic_reset=True), result(1, deterministic_reset=True)])[0]
+    assert "the zero row and every alpha=0 cell: one trajectory" in format_seed_table(group)
+
+
+def test_t_interval_keeps_its_coverage_at_few_seeds_where_the_percentile_bootstrap_does_not():
+    import numpy as np
+
+    from advjax.evaluation import spread, t_interval
+
+    s = spread([0.2, 0.5, 0.8])
+    half = 4.302652729911275 * 0.3 / np.sqrt(3)  # t_(0.975, 2) * sample std / sqrt(n)
+    assert s["ci95_t_low"] == pytest.approx(0.5 - half) and s["ci95_t_high"] == pytest.approx(0.5 + half)
+    assert s["ci95_t_low"] < s["min"] and s["ci95_t_high"] > s["max"]  # wider than the values at 3 seeds
+    assert spread([0.5])["ci95_t_low"] == spread([0.5])["ci95_t_high"] == 0.5
+    lo, hi = t_interval([0.5, 0.7], [0.1, 0.0], 5)  # from a saved cell's mean, std and n alone
+    assert lo[1] == hi[1] == 0.7 and lo[0] < 0.5 < hi[0]
+    rng = np.random.default_rng(1)
+    for n, boot_below in ((3, 0.82), (5, 0.9)):  # coverage of the true mean 0 over 400 normal samples
+        boot = t = 0
+        for _ in range(400):
+            c = spread(rng.normal(size=n))
+            boot += c["ci95_low"] <= 0 <= c["ci95_high"]
+            t += c["ci95_t_low"] <= 0 <= c["ci95_t_high"]
+        assert boot / 400 < boot_below and 0.92 < t / 400 <= 1.0, (n, boot, t)
 
 
 def test_valve_curves_over_seeds_average_the_distance_to_the_target(tmp_path):

@@ -114,3 +114,38 @@ def test_insert_validation():
         insert(state, {**_items(0, 2), "count": jnp.zeros((1,), jnp.int32)})
     with pytest.raises(ValueError, match="structure"):
         insert(state, {"obs": jnp.zeros((1, 3, 2))})
+
+
+def test_flat_replay_discounts_the_adversarys_window_with_its_own_gamma():
+    import dataclasses
+    from types import SimpleNamespace
+
+    from advjax.acting import Sizes
+    from advjax.config import TINY_AGENT, TrainConfig
+    from advjax.replay import flat_replay
+    from advjax.types import Role
+
+    size = Sizes(obs=1, pro_action=1, adv_action=1, adv_obs=1, own_adv_obs=False, goal=0)
+    T, B = 2, 3  # two steps of three envs; rewards 1 then 10, no termination: every first-step window is full
+    r = SimpleNamespace(obs=jnp.zeros((T, B, 1)), a_pro=jnp.zeros((T, B, 1)), a_adv=jnp.zeros((T, B, 1)),
+                        next_obs=jnp.zeros((T, B, 1)), terminated=jnp.zeros((T, B), bool),
+                        reward=jnp.asarray([[1.0] * B, [10.0] * B]))
+    for adv_gamma in (0.99, 0.5):
+        cfg = TrainConfig(num_envs=B, buffer_capacity=64, n_step=2,
+                          protagonist=dataclasses.replace(TINY_AGENT, gamma=0.99, batch_size=64),
+                          adversary=dataclasses.replace(TINY_AGENT, gamma=adv_gamma, batch_size=64))
+        replay = flat_replay(cfg, size)
+        buf = replay.insert(replay.init(), r)
+        # Stored only where the gammas differ: equal ones keep the row layout of earlier checkpoints.
+        assert hasattr(buf.data, "adv_reward") == (adv_gamma != 0.99)
+        # One key for both: the same rows. Step 0's rows hold the two-step window (discount 0.99^2), step 1's
+        # one step before the rollout ends (a truncation: it bootstraps after one step).
+        pro = replay.sample(buf, jax.random.key(0), Role.PRO)
+        adv = replay.sample(buf, jax.random.key(0), Role.ADV)
+        first = np.asarray(pro.discount) < 0.99
+        np.testing.assert_allclose(np.asarray(pro.reward)[first], 1 + 0.99 * 10, rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(adv.reward)[first], -(1 + adv_gamma * 10), rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(adv.discount)[first], adv_gamma**2, rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(adv.discount)[~first], adv_gamma, rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(adv.reward)[~first], -10.0)
+        assert first.any() and (~first).any()

@@ -226,3 +226,17 @@ def test_sampling_floor_is_the_exact_expected_gap_of_two_models_with_one_rate(ca
     expected = 100 * (floor(0.85, 100, 100) + floor(0.5, 100, 100)) / 2
     assert np.isclose(table1["sampling_floor"], expected)
     assert f"sampling alone, at each cell's pooled rate: {expected:.1f} points" in capsys.readouterr().out
+
+
+def test_robel_table_runs_each_cell_against_the_adversary_the_mjx_cell_used():
+    from benchmarks import robel_table
+
+    pro = "runs/pop/members/a0.6-s1/policy_protagonist.npz"
+    own = robel_table.local_path(pro, "/data/runs")
+    assert own == "/data/runs/pop/members/a0.6-s1/policy_protagonist.npz"
+    common = {"run": pro, "adversary_from": "runs/pop/members/a0.6-s0/policy_adversary.npz"}  # seed 0's
+    assert robel_table.adversary_of(common, own, "/data/runs") == "/data/runs/pop/members/a0.6-s0/policy_adversary.npz"
+    run_dir = {"run": "runs/x", "adversary_from": "/tmp/other_run"}  # a run directory: its adversary export
+    assert robel_table.adversary_of(run_dir, "runs/x", "runs") == "/tmp/other_run/policy_adversary.npz"
+    none = {"run": pro, "adversary_from": None}  # no adversary recorded: the export beside the protagonist
+    assert robel_table.adversary_of(none, own, "/data/runs").endswith("a0.6-s1/policy_adversary.npz")

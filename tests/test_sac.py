@@ -348,6 +348,23 @@ def test_delayed_actor_and_polyak(delayed, tiny):
     assert int(state.steps) == 3 and state.steps.dtype == jnp.int32
 
 
+def test_mean_metrics_averages_the_actors_losses_over_the_updates_that_ran_it(delayed, tiny):
+    from advjax.sac import mean_metrics
+    cfg, sac, update = delayed
+    state, steps = tiny[1], []
+    for i in range(4):
+        state, metrics = update(state, _random_batch(jax.random.key(40 + i)), jax.random.key(50 + i))
+        steps.append(metrics)
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *steps)
+    mean = mean_metrics(stacked)
+    ran = np.asarray(stacked["actor_updated"]) == 1
+    assert ran.tolist() == [True, False, True, False]
+    for k in ("entropy", "actor_loss", "temperature_loss"):
+        np.testing.assert_allclose(mean[k], np.asarray(stacked[k])[ran].mean(), rtol=1e-6)
+    assert abs(float(mean["entropy"])) > 1e-3  # the skipped steps' zeros would halve it
+    np.testing.assert_allclose(mean["critic_loss"], np.asarray(stacked["critic_loss"]).mean(), rtol=1e-6)
+
+
 # ---------------------------------------------------------------- fused update
 
 

@@ -872,6 +872,26 @@ def test_exploit_config_trains_adversary_phases_only_and_the_table_shows_both_ad
     table = format_exploit_table(res, "adv-sac").splitlines()
     assert len(table) == 3 and table[0].startswith("| adv-sac: success vs fresh adversary")
     assert table[2] == "| alpha=0.5 | 25% +- 10 [10, 40] | 50% +- 0 [50, 50] | 2 | 90% |"
+    assert "greedy adversary: " in table[0]  # a random reset: no caveat
+
+
+def test_greedy_cells_of_a_fixed_reset_say_they_are_one_trajectory():
+    from advjax.evaluation import aggregate_exploit
+    from advjax.exploit import format_exploit_seed_table, format_exploit_table
+
+    s = lambda m: {"mean": m, "std": 0.0, "min": m, "max": m}  # noqa: E731
+    one = {"budget": {"iterations": 2}, "episodes": 100, "greedy_one_trajectory": True,
+           "per_alpha": [{"alpha": 0.8, "success_once": s(0.5), "greedy_success_once": s(1.0), "return": s(1.0),
+                          "greedy_return": s(1.0), "seeds": [0, 1, 2], "random_success_once": 0.9,
+                          "random_return": 1.0}]}
+    assert "| greedy adversary (one trajectory per adversary): " in format_exploit_table(one)
+    group = aggregate_exploit([one, one])
+    assert group["greedy_one_trajectory"]
+    head = format_exploit_seed_table({"algo": "adv-sac", "train_alpha": 0.6, "seeds": [0, 1], "exploit": group})
+    assert "| greedy adversary (one trajectory per adversary) |" in head.splitlines()[0]
+    import envs
+    assert envs.make("DClawTurnFixed").deterministic_reset and not getattr(envs.make("PointReach"),
+                                                                            "deterministic_reset", False)
 
 
 def test_checkpoint_from_before_the_temperature_rename_restores_exactly(tmp_path):
