@@ -95,9 +95,7 @@ def mujoco_c_episodes(policy, disturbance: Disturbance, episodes: int, physics: 
     n_sub = cm.n_substeps if n_substeps is None else int(n_substeps)
     cfg = env.config
     cq, cd, vq = cm.claw_qpos, cm.claw_dof, cm.valve_qpos
-    range_low, range_high = dclaw.joint_ranges()
-    logic = dict(target_angle=cfg.target_angle, success_threshold=cfg.success_threshold,
-                 range_low=range_low, range_high=range_high, xp=np)
+    logic = dict(target_angle=cfg.target_angle, success_threshold=cfg.success_threshold, xp=np)
     success_once, success_final, returns, valves, claws, rewards = [], [], [], [], [], []
     for _ in range(episodes):
         d = cm.reset()

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import math
 import os
 
@@ -103,16 +102,6 @@ def plastic_pairs(mj_model: mujoco.MjModel) -> np.ndarray:
                      if plastic(mj_model.pair_geom1[i]) and plastic(mj_model.pair_geom2[i])], np.int32)
 
 
-@functools.cache
-def joint_ranges() -> tuple[np.ndarray, np.ndarray]:
-    """The MJCF's ranges of CLAW_JOINTS (low [9], high [9]), read-only: the safety counters' bounds, as the env
-    reads them from its model, for the task logic on the host (plain MuJoCo, the deploy loop)."""
-    m = mujoco.MjModel.from_xml_path(XML_PATH)
-    r = np.array([m.jnt_range[m.joint(n).id] for n in CLAW_JOINTS])
-    r.setflags(write=False)
-    return r[:, 0], r[:, 1]
-
-
 def wrapped_target(target_angle: float) -> float:
     """ROBEL stores the target wrapped with mod, so pi becomes -pi."""
     return (target_angle + math.pi) % (2 * math.pi) - math.pi
@@ -144,18 +133,16 @@ def observe(q, valve, last_action, target_angle: float, xp=jnp):
     ]).astype(xp.float32)
 
 
-def task_metrics(q, qd, valve, success_before, target_angle: float, success_threshold: float, range_low,
-                 range_high, xp=jnp) -> dict:
-    """The five reward terms, ROBEL's success, the paper's success_once and safety counters of one state.
-
-    `range_low` / `range_high` are the model's joint ranges (the safety counters' bounds).
-    """
+def task_metrics(q, qd, valve, success_before, target_angle: float, success_threshold: float, xp=jnp) -> dict:
+    """The five reward terms, ROBEL's success, the paper's success_once and ROBEL's safety counters of one state
+    (joints within 5 degrees of a qpos_range bound, joints faster than 1 rad/s)."""
     real = _real(xp)
     q, qd = xp.asarray(q, real), xp.asarray(qd, real)
     d = xp.abs(angle_error(valve, target_angle, xp)).astype(real)
     fast = xp.abs(qd) >= JOINT_VEL_COST_MIN
     success = d < success_threshold
-    near_limit = (q < range_low + SAFETY_MARGIN) | (q > range_high - SAFETY_MARGIN)
+    # ROBEL's rule: within SAFETY_MARGIN of either bound of its qpos_range (+-HALF_RANGE), from either side.
+    near_limit = (xp.abs(q + HALF_RANGE) < SAFETY_MARGIN) | (xp.abs(q - HALF_RANGE) < SAFETY_MARGIN)
     f = lambda x: xp.asarray(x, real)  # noqa: E731
     return {
         "target_dist_cost": -5.0 * d,
@@ -198,8 +185,6 @@ class DClawTurnFixed:
         self.valve_qpos = int(mj_model.jnt_qposadr[valve])
         self.valve_dof = int(mj_model.jnt_dofadr[valve])
         self.valve_body = int(mj_model.body("valve").id)
-        self._range_low = np.array([mj_model.jnt_range[j][0] for j in jnt])
-        self._range_high = np.array([mj_model.jnt_range[j][1] for j in jnt])
         self.plastic_pairs = plastic_pairs(mj_model)
         self.mjx_model = mjx.put_model(mj_model, impl=config.impl)
         self._data0 = template_data(mj_model, config)
@@ -293,8 +278,7 @@ class DClawTurnFixed:
 
     def _metrics(self, data: mjx.Data, success_before: jax.Array) -> dict:
         return task_metrics(data.qpos[self.claw_qpos], data.qvel[self.claw_dof], data.qpos[self.valve_qpos],
-                            success_before, self.config.target_angle, self.config.success_threshold,
-                            self._range_low, self._range_high)
+                            success_before, self.config.target_angle, self.config.success_threshold)
 
 
 REWARD_TERMS = ("target_dist_cost", "pose_diff_cost", "joint_vel_cost", "bonus_small", "bonus_big")

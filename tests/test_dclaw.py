@@ -310,3 +310,20 @@ def test_brax_adapter_steps_point_reach_under_brax_training_wrappers():
     state = env.step(state, actions)
     assert np.all(np.asarray(state.done) == 1) and np.all(np.asarray(state.info["truncation"]) == 1)
     np.testing.assert_allclose(np.asarray(state.obs), np.asarray(jax.vmap(base.reset)(keys).obs), atol=1e-6)
+
+
+def test_safety_counter_counts_joints_near_robels_qpos_range_bounds_from_either_side():
+    import math
+
+    from envs import dclaw
+
+    def near(q):
+        m = dclaw.task_metrics(np.asarray(q, float), np.zeros(9), 0.0, False, math.pi, 0.1, xp=np)
+        return int(m["safety_near_limit"])
+    assert near(dclaw.RESET_POSE) == 3  # the middle joints rest at -pi/3, their qpos_range bound
+    assert near(np.zeros(9)) == 0  # the centre of every range
+    q = np.zeros(9)
+    q[0] = 0.48 - math.radians(4)  # top joint just inside its bound (0.48; the MJCF allows up to 1.35)
+    q[3] = -0.48 - math.radians(4)  # just outside, within 5 degrees
+    q[6] = 0.48 + math.radians(10)  # far past it: ROBEL counts only within the margin
+    assert near(q) == 2

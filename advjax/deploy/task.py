@@ -18,7 +18,6 @@ _DEFAULTS = dclaw.DClawTurnConfig()
 EPISODE_LENGTH = _DEFAULTS.episode_length
 SUCCESS_THRESHOLD = _DEFAULTS.success_threshold
 TARGET_ANGLE = _DEFAULTS.target_angle
-RANGE_LOW, RANGE_HIGH = dclaw.joint_ranges()  # the MJCF joint ranges the env's safety counters use
 
 
 def angle_error(valve, target_angle: float = TARGET_ANGLE):
@@ -34,8 +33,7 @@ def observe(q, valve: float, last_action, target_angle: float = TARGET_ANGLE) ->
 def metrics(q, qd, valve: float, success_before: bool, target_angle: float = TARGET_ANGLE,
             success_threshold: float = SUCCESS_THRESHOLD) -> dict:
     """The env's named reward terms and flags for a state (`envs.dclaw.task_metrics`), as floats."""
-    m = dclaw.task_metrics(q, qd, valve, bool(success_before), target_angle, success_threshold, RANGE_LOW,
-                           RANGE_HIGH, xp=np)
+    m = dclaw.task_metrics(q, qd, valve, bool(success_before), target_angle, success_threshold, xp=np)
     return {k: float(v) for k, v in m.items()}
 
 
