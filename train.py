@@ -46,6 +46,7 @@ from advjax.config import (COMPUTE_DTYPES, IMPLS, PRESETS, TINY_AGENT, RunOption
                            default_preset, make_config, preset_fields)
 from advjax.host import env_backend, first_non_finite, make_device_mesh, parameters_finite, run_summary  # noqa: F401
 from advjax.host_format import seconds_or_never  # noqa: F401
+from advjax.population import member_name
 from advjax.types import Algo, Mode
 
 AGENTS = ("protagonist", "adversary")  # TrainConfig's SACConfig fields: set by the agents' own flags
@@ -169,6 +170,12 @@ def population_members(args, cfg):
         return None
     if len(set(alphas)) != len(alphas):
         raise UsageError(f"--alpha lists an amplitude twice: {','.join(map(str, alphas))}")
+    names = [member_name(a, cfg.seed) for a in alphas]
+    if len(set(names)) != len(names):  # exports go to members/<name>: one would overwrite another
+        clash = next(n for n in names if names.count(n) > 1)
+        same = " and ".join(str(a) for a, n in zip(alphas, names) if n == clash)
+        raise UsageError(f"--alpha {same} share the export name {clash}; give amplitudes that differ within 6 "
+                         "significant digits")
     if cfg.algo == Algo.SAC and len(alphas) > 1:
         raise UsageError("--algo sac ignores alpha; give one alpha (or none) and --seeds N")
     if cfg.disturbance_mode == Mode.EXTERNAL and len(alphas) > 1:
@@ -176,28 +183,54 @@ def population_members(args, cfg):
     return [(a, s) for a in alphas for s in seeds]
 
 
+def check_resume_options(args, saved: TrainConfig, options: dict) -> None:
+    """--out, --preset and --save-buffer on --resume may only repeat the run's own: it continues in its own
+    directory, with its own config and buffer option."""
+    out = getattr(args, "run_dir", None)
+    if cli.was_given(args, "run_dir") and os.path.abspath(out) != os.path.abspath(args.resume):
+        raise UsageError(f"--resume {args.resume} continues in its own directory; drop --out {out} (or start a "
+                         "new run there without --resume)")
+    if cli.was_given(args, "save_buffer") and args.save_buffer != options.get("save_buffer", True):
+        flag = "--save-buffer" if args.save_buffer else "--no-save-buffer"
+        raise UsageError(f"--resume {args.resume}: the run was started with save_buffer="
+                         f"{options.get('save_buffer', True)}; drop {flag}")
+    if args.preset is not None:
+        if args.preset not in PRESETS:
+            raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
+        both, own = agent_flags(args)
+        flagged = set(config_flags(args)) | ({"protagonist", "adversary"} if both else set()) | (
+            {"adversary"} if own else set())
+        preset = make_config(*preset_fields(args.preset, saved.task))
+        differ = [f for f in checkpoint.incompatible_fields(saved, preset) if f not in flagged]
+        if differ:
+            raise UsageError(f"--resume {args.resume} was not made with preset {args.preset} (its {differ[0]} "
+                             "differs); drop --preset: a resumed run keeps its own config")
+
+
 def resumed_config(args):
-    """The checkpoint's config; flags may only extend the run (--iterations), nothing else."""
-    try:
-        saved, options = checkpoint.read_config(args.resume)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    """The checkpoint's config; flags may only extend the run (--iterations) or repeat its values."""
+    if not os.path.exists(os.path.join(args.resume, "config.json")):
+        raise UsageError(f"{args.resume} is not a run directory (no config.json); pass the --out of a train.py run")
+    saved, options = checkpoint.read_config(args.resume)  # a corrupt config.json: ValueError, exit 1
+    check_resume_options(args, saved, options)
     given = config_flags(args)
     if "population" in options and ("alpha" in given or "seed" in given or args.seeds is not None):
         raise UsageError(f"--resume {args.resume}: a population's alphas and seeds are fixed; "
                          "drop --alpha/--seed/--seeds")
     iterations = given.pop("iterations", None)
     both, own = agent_flags(args)
-    if given or both or own:
-        requested = build_config(args)
-        bad = checkpoint.incompatible_fields(saved, requested)
-        explicit = [b for b in bad if b in given or (b in AGENTS and both) or (b == "adversary" and own)]
-        if explicit:
-            b = explicit[0]
-            raise UsageError(
-                f"--resume {args.resume}: the checkpoint was made with {b}={getattr(saved, b)!r} but "
-                f"{b}={getattr(requested, b)!r} was asked; drop that flag or start a new run with --out"
-            )
+    try:  # the saved config with the flags over it: only what a flag changes can differ
+        requested = dataclasses.replace(saved, **given, protagonist=dataclasses.replace(saved.protagonist, **both),
+                                        adversary=dataclasses.replace(saved.adversary, **both, **own))
+    except (ValueError, TypeError) as e:
+        raise UsageError(str(e)) from None
+    for b in checkpoint.incompatible_fields(saved, requested):
+        was, asked = getattr(saved, b), getattr(requested, b)
+        if b in AGENTS:  # name the agent's field that differs
+            f = next(f.name for f in dataclasses.fields(was) if getattr(was, f.name) != getattr(asked, f.name))
+            b, was, asked = f"{b} {f}", getattr(was, f), getattr(asked, f)
+        raise UsageError(f"--resume {args.resume}: the checkpoint was made with {b}={was!r} but {asked!r} was "
+                         "asked; drop that flag or start a new run with --out")
     if iterations is not None:
         if math.gcd(iterations, saved.iterations_per_chunk) != saved.iterations_per_chunk:
             raise UsageError(f"--iterations must be a multiple of {saved.iterations_per_chunk} to resume this run")
@@ -223,6 +256,11 @@ def run_setup(args, started: float) -> tuple[TrainConfig, RunOptions]:
     run_dir = options.pop("run_dir", None) or os.path.join("runs", f"{cfg.task}-{cfg.algo}-{preset_name(args)}-{kind}")
     if os.path.exists(os.path.join(run_dir, "config.json")):
         raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
+    parent = os.path.abspath(run_dir)
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent) or not os.access(parent, os.W_OK):
+        raise UsageError(f"cannot create {run_dir}: {parent} is not a writable directory; pick another --out")
     return cfg, RunOptions(run_dir, **options, members=members, clock_start=started)
 
 
@@ -233,7 +271,7 @@ def train(cfg, run_dir: str, log=print, **options):
 
 
 def main(argv=None):
-    started = time.perf_counter()  # time to target counts from here
+    started = time.perf_counter() - cli.process_age()  # time to target counts from the process's start
     where = None  # the run's directory, once known
 
     def interrupted() -> str:
@@ -259,7 +297,7 @@ def main(argv=None):
         where = opts.run_dir
         host.run(cfg, opts)
 
-    return cli.exit_status(body, interrupted)
+    return cli.exit_now(cli.exit_status(body, interrupted), host.stop_background_compiles)
 
 
 if __name__ == "__main__":

@@ -52,6 +52,35 @@ def write_config(run_dir: str, cfg: TrainConfig, options: dict) -> None:
         json.dump({"config": config_to_dict(cfg), "options": options}, f, indent=1)
 
 
+def record_iterations(run_dir: str, iterations: int) -> None:
+    """Sets config.json's iterations (what a resume with --iterations extends the run to), so that a plain
+    --resume later continues to the same end; written to a temporary file and renamed, so never half-written."""
+    path = os.path.join(run_dir, "config.json")
+    with open(path) as f:
+        raw = json.load(f)
+    if raw["config"]["iterations"] == iterations:
+        return
+    raw["config"]["iterations"] = iterations
+    with open(path + ".tmp", "w") as f:
+        json.dump(raw, f, indent=1)
+    os.replace(path + ".tmp", path)
+
+
+def trim_metrics(path: str, iteration: int) -> None:
+    """Drops metrics.jsonl's rows after `iteration` (the checkpoint a resume restored): rows are written
+    before their chunk's checkpoint, so a run stopped between the two logged iterations it has to train
+    again."""
+    if not os.path.exists(path):
+        return
+    with open(path) as f:
+        lines = f.readlines()
+    keep = [line for line in lines if not line.strip() or json.loads(line).get("iteration", 0) <= iteration]
+    if len(keep) != len(lines):
+        with open(path + ".tmp", "w") as f:
+            f.writelines(keep)
+        os.replace(path + ".tmp", path)
+
+
 def read_config(run_dir: str) -> tuple[TrainConfig, dict]:
     path = os.path.join(run_dir, "config.json")
     if not os.path.exists(path):

@@ -36,6 +36,7 @@ import dataclasses
 import functools
 import inspect
 import io
+import os
 import sys
 import textwrap
 import tokenize
@@ -53,7 +54,8 @@ class UsageError(Exception):
 
 def exit_status(body: Callable[[], Any], interrupted: str | Callable[[], str] = "interrupted") -> int:
     """Runs a command-line tool's `body()` and returns its exit status: 0; 2 with a one-line `error: ...` for a
-    UsageError (bad input); 1 for a ValueError or FloatingPointError (a corrupt file, NaN in training); 130
+    UsageError (bad input); 1 for a ValueError or FloatingPointError (a corrupt file, NaN in training) or an
+    OSError (a file that cannot be read or written: one line, not a traceback); 130
     with the line `interrupted` (or what `interrupted()` returns then) on Ctrl-C."""
     try:
         body()
@@ -63,10 +65,38 @@ def exit_status(body: Callable[[], Any], interrupted: str | Callable[[], str] = 
     except (ValueError, FloatingPointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except OSError as e:
+        where = f" {e.filename}" if e.filename else ""
+        print(f"error: cannot read or write{where}: {e.strerror or e}; check the path, its permissions and the "
+              "free space", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(interrupted() if callable(interrupted) else interrupted, file=sys.stderr)
         return 130
     return 0
+
+
+def process_age() -> float:
+    """Seconds since this process started (its imports included), from Linux's /proc; 0 where unreadable."""
+    try:
+        with open("/proc/self/stat") as f:
+            start_ticks = int(f.read().rsplit(")", 1)[1].split()[19])  # field 22: start time after boot
+        with open("/proc/uptime") as f:
+            uptime = float(f.read().split()[0])
+        return max(0.0, uptime - start_ticks / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def exit_now(rc: int, busy: Callable[[], bool]) -> int:
+    """`rc`; but where `busy()` says a native thread (a background XLA compile) is still running, the process
+    ends here with os._exit(rc) after flushing stdout and stderr, since interpreter shutdown under such a
+    thread aborts with exit 134 instead of rc. Call it last, once every file is closed."""
+    if busy():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
 
 
 @functools.cache

@@ -55,13 +55,18 @@ def parameters_finite(ts, population: bool):
 
 
 def first_non_finite(metrics, params_ok):
-    """(agent, what, iteration index) for the first NaN/inf in one agent pair's losses, or in its parameters
-    (params_ok: that pair's row of parameters_finite; index -1), or None."""
+    """(agent, what, iteration index) for the earliest NaN/inf in one agent pair's losses (the protagonist's
+    first at the same iteration), or in its parameters (params_ok: that pair's row of parameters_finite;
+    index -1: checked only at the chunk's end), or None."""
+    found = []
     for name, values in metrics.items():
         bad = ~np.isfinite(np.asarray(values))
         if bad.any():
             agent = "protagonist" if name.startswith("pro/") else "adversary"
-            return agent, name.split("/", 1)[-1], int(np.argmax(bad))
+            found.append((int(np.argmax(bad)), agent != "protagonist", agent, name.split("/", 1)[-1]))
+    if found:
+        index, _, agent, what = min(found)
+        return agent, what, index
     for agent, ok in zip(("protagonist", "adversary"), params_ok):
         if not ok:
             return agent, "parameters", -1
@@ -76,12 +81,15 @@ def check_finite(ts, per_member: list, members, run_dir: str) -> None:
         bad = first_non_finite(m, params_ok[i])
         if bad:
             agent, what, j = bad
-            it = int(m["iteration"][max(j, 0)])
+            when = (f"at iteration {int(m['iteration'][j])}" if j >= 0 else
+                    f"in the chunk ending at iteration {int(m['iteration'][-1])}")
             who = f" (population member {member_name(*members[i])})" if members else ""
+            step = checkpoint.latest_saved_step(run_dir)
+            kept = (f"{run_dir} keeps its checkpoint of iteration {step}" if step is not None else
+                    "no checkpoint had been written yet")
             raise FloatingPointError(
-                f"non-finite {what} of the {agent}{who} at iteration {it}; stopped without saving, the "
-                f"last good checkpoint in {run_dir}/checkpoints is intact (lower the learning rates or "
-                f"enable --n-step/LayerNorm and resume)"
+                f"non-finite {what} of the {agent}{who} {when}; stopped without saving ({kept}); train a new "
+                f"run (--out) with lower learning rates, --n-step or LayerNorm critics"
             )
 
 
@@ -225,6 +233,9 @@ def shapes_of(tree):
                                                        weak_type=getattr(x, "weak_type", False)), tree)
 
 
+_COMPILERS: list = []  # (thread, stop event) of every compile_in_background call of this process
+
+
 def compile_in_background(jobs) -> list:
     """Compiles each (jitted function, example arguments) of `jobs`, one after another, on a daemon thread while
     the caller goes on running others: on a 2-core CPU XLA's one-thread pool (advjax.cpu_pool) leaves a core
@@ -233,17 +244,33 @@ def compile_in_background(jobs) -> list:
     now, so the caller may donate them afterwards."""
     jobs = [(fn, shapes_of(args)) for fn, args in jobs]
     futures = [concurrent.futures.Future() for _ in jobs]
+    stop = threading.Event()
 
     def work():
         for (fn, args), future in zip(jobs, futures):
+            if stop.is_set():  # stop_background_compiles: the run ended before this job was needed
+                future.cancel()
+                continue
             t0 = time.perf_counter()
             try:
                 future.set_result((fn.lower(*args).compile(), time.perf_counter() - t0))
             except BaseException as e:  # handed to whoever waits for it
                 future.set_exception(e)
 
-    threading.Thread(target=work, name="advjax-compile", daemon=True).start()  # daemon: Ctrl-C does not wait
+    thread = threading.Thread(target=work, name="advjax-compile", daemon=True)  # daemon: Ctrl-C does not wait
+    thread.start()
+    _COMPILERS.append((thread, stop))
     return futures
+
+
+def stop_background_compiles() -> bool:
+    """Starts no further background compile; True while one is still running. XLA aborts the process (exit
+    134, "terminate called") if the interpreter shuts down during a compile, so a command line that sees True
+    ends with os._exit once its files are closed (cli.exit_now)."""
+    for _, stop in _COMPILERS:
+        stop.set()
+    _COMPILERS[:] = [(t, s) for t, s in _COMPILERS if t.is_alive()]
+    return bool(_COMPILERS)
 
 
 def check_args(ts) -> tuple:
@@ -341,6 +368,9 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print):
         log(f"{opts.run_dir} has no checkpoint yet; training it from the beginning with its saved config")
         opts = dataclasses.replace(opts, resume=False)
     ts = initial_state(cfg, opts, ckpts, mesh, init, log)
+    if opts.resume and primary:  # the run's end as this invocation extends it; no row past the checkpoint
+        checkpoint.record_iterations(opts.run_dir, cfg.iterations)
+        checkpoint.trim_metrics(os.path.join(opts.run_dir, "metrics.jsonl"), first(ts.iteration))
     compiled_for = shapes_of(ts)
     watch = None
     jobs = [(jax.jit(train_chunk, donate_argnums=0), (compiled_for,))]

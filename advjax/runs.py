@@ -51,15 +51,17 @@ def load(path: str) -> Policy:
         return _load_export(path)
     if not os.path.isdir(path):
         raise UsageError(f"run directory {path} does not exist")
-    try:
-        cfg, options = checkpoint.read_config(path)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    if not os.path.isfile(os.path.join(path, "config.json")):
+        raise UsageError(f"{path} is not a run directory (no config.json); pass the --out of a train.py run")
+    cfg, options = checkpoint.read_config(path)  # a corrupt config.json: ValueError (exit 1)
     template = jax.jit(make_trainer(make_env(cfg.task, cfg.physics), cfg).init)(jax.random.key(cfg.seed))
+    ckpts = checkpoint.Checkpoints(path, include_buffer=options.get("save_buffer", True))
+    if ckpts.latest_step() is None:
+        raise UsageError(f"{path} has no checkpoint yet; train it (train.py --resume {path}) or pass its exports")
     try:
-        ts = checkpoint.Checkpoints(path, include_buffer=options.get("save_buffer", True)).restore(template)
-    except ValueError as e:
-        raise UsageError(f"{path}: {e}") from None
+        ts = ckpts.restore(template)
+    except ValueError as e:  # a damaged checkpoint: exit 1
+        raise ValueError(f"{path}: {e}") from None
     stats = lambda s: NestedMeanStd(mean=s.mean, std=s.std) if cfg.normalize_obs else None  # noqa: E731
     common = (cfg.task, cfg.physics, cfg.algo, cfg.alpha, cfg.disturbance_mode)
     pro = Policy(path, *common, cfg.protagonist.hidden, ts.pro.actor_params, stats(ts.obs_stats.pro),
@@ -88,10 +90,7 @@ def load_all(path: str) -> list:
     the members' exports, each protagonist with its own adversary)."""
     if not (os.path.isdir(path) and os.path.isfile(os.path.join(path, "config.json"))):
         return [load(path)]
-    try:
-        _, options = checkpoint.read_config(path)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    _, options = checkpoint.read_config(path)  # a corrupt config.json: ValueError (exit 1)
     pop = options.get("population")
     if not pop:
         if os.path.isdir(os.path.join(path, "checkpoints")):

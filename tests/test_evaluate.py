@@ -85,6 +85,12 @@ def test_bad_input_one_line_errors(tiny_run, tmp_path, capsys):
     assert "empty" in _error(capsys, [tiny_run, "--alphas", ","])
     assert ">= 0" in _error(capsys, [tiny_run, "--alphas", "-1"])
     assert "not a run directory" in _error(capsys, [str(tmp_path)])
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "config.json").write_text('{"config": {')  # a damaged file: exit 1, one line
+    assert evaluate.main([str(broken)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "corrupt" in err and "\n" not in err
 
 
 def test_run_copied_without_checkpoints_evaluates_its_exports(tiny_run, tmp_path, capsys):
@@ -538,7 +544,6 @@ def test_valve_curves_over_seeds_average_the_distance_to_the_target(tmp_path):
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
     # The evaluator's distance, pi * (1 - points), is the wrapped |target - valve| either way round.
     valves = np.array([0.0, 1.0, math.pi - 0.05, math.pi + 0.05, -math.pi + 0.2, 2.5 * math.pi])
-    m = dclaw.task_metrics(np.zeros((6, 9)), np.zeros((6, 9)), valves, np.zeros(6, bool), math.pi, 0.1,
-                           -np.ones(9), np.ones(9), xp=np)
+    m = dclaw.task_metrics(np.zeros((6, 9)), np.zeros((6, 9)), valves, np.zeros(6, bool), math.pi, 0.1, xp=np)
     np.testing.assert_allclose(math.pi * (1 - m["points"]), [math.pi, math.pi - 1, 0.05, 0.05, 0.2, 0.5 * math.pi],
                                atol=1e-5)

@@ -204,6 +204,11 @@ def test_nan_check_names_the_poisoned_member_and_agent():
     assert train.first_non_finite(finite_metrics, ok[1]) == ("adversary", "parameters", -1)
     # A non-finite loss is named before parameters, with its iteration index.
     assert train.first_non_finite({"pro/actor_loss": np.array([0.0, np.inf])}, ok[0]) == ("protagonist", "actor_loss", 1)
+    # The earliest iteration, whichever agent and metric name (not the first key).
+    late_pro = {"pro/critic_loss": np.array([np.nan, np.nan]), "adv/critic_loss": np.array([1.0, np.nan])}
+    assert train.first_non_finite(late_pro, ok[0]) == ("protagonist", "critic_loss", 0)
+    early_adv = {"adv/q_mean": np.array([np.nan, 1.0]), "pro/actor_loss": np.array([1.0, np.nan])}
+    assert train.first_non_finite(early_adv, ok[0]) == ("adversary", "q_mean", 0)
     # A lone run's state (no member axis) gives one row.
     lone = jax.jit(trainer.init)(jax.random.key(0))
     assert train.parameters_finite(lone, population=False).tolist() == [[True, True]]

@@ -219,8 +219,11 @@ def test_nan_stops_training_naming_agent_and_keeps_last_checkpoint(tmp_path, mon
         return tr._replace(train_chunk=chunk)
 
     monkeypatch.setattr(training, "make_trainer", poisoned)
-    with pytest.raises(FloatingPointError, match="adversary"):
+    with pytest.raises(FloatingPointError, match="adversary") as e:
         train_cli.train(cfg, d, resume=True, quiet=True, log=lambda *a: None)
+    # Its parameters are checked at the chunk's end; the message names the checkpoint it keeps.
+    assert f"in the chunk ending at iteration {2 * cfg.iterations_per_chunk}" in str(e.value)
+    assert f"keeps its checkpoint of iteration {cfg.iterations_per_chunk}" in str(e.value)
     monkeypatch.setattr(training, "make_trainer", real)
     ck = checkpoint.Checkpoints(d)
     assert ck.latest_step() == cfg.iterations_per_chunk
@@ -483,6 +486,9 @@ def test_cli_bad_input_fails_fast_with_one_line(capsys, tmp_path):
     assert "larger than buffer_capacity" in _error(
         capsys, ["--batch-size", "512", "--buffer-capacity", "256", "--out", str(tmp_path / "x")], 2)
     assert "not a run directory" in _error(capsys, ["--resume", str(tmp_path / "missing")], 2)
+    assert "share the export name a0.1-s0" in _error(capsys, ["--task", "PointReach", "--alpha", "0.1,0.1000001",
+                                                             "--out", str(tmp_path / "x")], 2)
+    assert "cannot create /dev/null/run" in _error(capsys, ["--task", "PointReach", "--out", "/dev/null/run"], 2)
     assert "update_every 3 must divide" in _error(capsys, ["--task", "PointReach", "--update-every", "3", "--out",
                                                           str(tmp_path / "x")], 2)
     assert "unknown preset 'big'" in _error(capsys, ["--preset", "big", "--out", str(tmp_path / "x")], 2)
@@ -608,7 +614,7 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
     assert sorted(os.listdir(os.path.join(d, "checkpoints"))) == before
     with open(os.path.join(d, "config.json"), "w") as f:
         f.write("{not json")
-    assert "corrupt" in _error(capsys, ["--resume", d], 2)
+    assert "corrupt" in _error(capsys, ["--resume", d], 1)  # a damaged file: 1, not a usage error
     bad_policy = tmp_path / "p.npz"
     bad_policy.write_bytes(b"garbage")
     with pytest.raises(ValueError, match="not a readable advjax policy"):
@@ -727,7 +733,7 @@ def test_cli_resume_takes_the_checkpoints_config_and_refuses_every_config_flag_b
         return train_cli.run_setup(train_cli.parse_args(["--resume", d, *flags]), 0.0)
 
     cfg, options = resume("--iterations", "12", "--quiet", "--max-chunks", "1", "--impl", "jax",
-                          "--target-episodes", "2", "--out", "elsewhere", "--save-buffer")
+                          "--target-episodes", "2", "--out", d, "--no-save-buffer")  # --out, buffer: its own
     assert cfg == dataclasses.replace(saved, iterations=12)
     assert (options.run_dir, options.resume, options.save_buffer, options.quiet, options.max_chunks) == (
         d, True, False, True, 1)
@@ -740,10 +746,16 @@ def test_cli_resume_takes_the_checkpoints_config_and_refuses_every_config_flag_b
                          (["--batch-size", "128"], "protagonist"), (["--adversary-batch-size", "128"], "adversary"),
                          (["--adversary-lr", "1e-3"], "adversary"), (["--no-layer-norm", "--gamma", "0.9"],
                                                                     "protagonist")):
-        with pytest.raises(train_cli.UsageError, match=f"made with {field}="):
+        with pytest.raises(train_cli.UsageError, match=f"made with {field}[= ]"):
             resume(*flags)
     with pytest.raises(train_cli.UsageError, match="multiple of 2"):
         resume("--iterations", "7")
+    with pytest.raises(train_cli.UsageError, match="drop --out elsewhere"):  # not silently ignored
+        resume("--out", "elsewhere")
+    with pytest.raises(train_cli.UsageError, match="started with save_buffer=False; drop --save-buffer"):
+        resume("--save-buffer")
+    with pytest.raises(train_cli.UsageError, match="not made with preset cpu"):
+        resume("--preset", "cpu")
     with pytest.raises(train_cli.UsageError, match="cannot become a population"):
         resume("--seeds", "2")
 
@@ -761,6 +773,9 @@ def test_exit_status_maps_each_failure_to_one_line_and_its_code(capsys):
     cases = [(cli.UsageError("unknown task 'x'"), 2, "error: unknown task 'x'\n"),
              (ValueError("corrupt checkpoint"), 1, "error: corrupt checkpoint\n"),
              (FloatingPointError("NaN in pro"), 1, "error: NaN in pro\n"),
+             (OSError(28, "No space left on device", "/runs/x/metrics.jsonl"), 1,
+              "error: cannot read or write /runs/x/metrics.jsonl: No space left on device; check the path, its "
+              "permissions and the free space\n"),
              (KeyboardInterrupt(), 130, "stopped; kept\n")]
     for error, code, err in cases:
         assert cli.exit_status(raises(error), "stopped; kept") == code
@@ -911,3 +926,71 @@ def test_checkpoint_from_before_the_temperature_rename_restores_exactly(tmp_path
     for a, b in zip(jax.tree.leaves(restored.pro), jax.tree.leaves(ts.pro)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(jax.random.key_data(restored.key), jax.random.key_data(ts.key))
+
+
+def test_resume_flags_may_repeat_the_runs_values_but_not_change_its_directory_preset_or_config(tmp_path):
+    saved = point_config(iterations=4)
+    d = str(tmp_path / "run")
+    checkpoint.write_config(d, saved, {"save_buffer": True})
+
+    def resumed(*flags):
+        return train_cli.resumed_config(train_cli.parse_args(["--resume", d, *flags]))[0]
+    lr = saved.protagonist.critic_lr
+    assert resumed("--critic-lr", str(lr), "--num-envs", str(saved.num_envs)) == saved  # the run's own values
+    assert resumed("--iterations", "8").iterations == 8
+    with pytest.raises(train_cli.UsageError, match=rf"made with protagonist critic_lr={lr!r} but 0.5 was asked"):
+        resumed("--critic-lr", "0.5")
+    with pytest.raises(train_cli.UsageError, match="made with num_envs=16 but 8 was asked"):
+        resumed("--num-envs", "8")
+    for flag in (["--out", str(tmp_path / "other")], ["--preset", "cpu"], ["--no-save-buffer"]):
+        with pytest.raises(train_cli.UsageError, match=f"drop {flag[0]}"):
+            resumed(*flag)
+    assert resumed("--out", d, "--save-buffer") == saved  # the run's own directory and buffer option
+    with pytest.raises(train_cli.UsageError, match="not a run directory"):
+        train_cli.resumed_config(train_cli.parse_args(["--resume", str(tmp_path / "none")]))
+    with open(os.path.join(d, "config.json"), "w") as f:
+        f.write('{"config": {')  # truncated: a corrupt file (exit 1), not a usage error
+    with pytest.raises(ValueError, match="corrupt"):
+        resumed()
+
+
+def test_resume_records_the_extended_end_and_drops_rows_past_the_restored_checkpoint(tmp_path):
+    d = str(tmp_path / "run")
+    checkpoint.write_config(d, point_config(iterations=4), {"save_buffer": True})
+    checkpoint.record_iterations(d, 8)
+    cfg, options = checkpoint.read_config(d)
+    assert cfg.iterations == 8 and options == {"save_buffer": True}
+    path = os.path.join(d, "metrics.jsonl")
+    with open(path, "w") as f:  # a stop between rows 3-4 and their checkpoint: they are trained again
+        f.writelines(json.dumps({"iteration": float(i), "member": m}) + "\n" for i in (1, 2, 3, 4) for m in (0, 1))
+    checkpoint.trim_metrics(path, 2)
+    rows = [json.loads(line) for line in open(path)]
+    assert [(r["iteration"], r["member"]) for r in rows] == [(1.0, 0), (1.0, 1), (2.0, 0), (2.0, 1)]
+
+
+def test_a_finished_run_resumed_exits_0_not_with_the_compile_threads_abort(tmp_path):
+    import subprocess
+    import sys
+
+    d = str(tmp_path / "run")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    cmd = [sys.executable, os.path.join(root, "train.py"), "--task", "PointReach", "--preset", "tiny",
+           "--iterations", "2", "--quiet"]
+    first = subprocess.run([*cmd, "--out", d], capture_output=True, text=True, cwd=root)
+    assert first.returncode == 0, first.stderr[-2000:]
+    # Nothing left to train: the run ends while the target check still compiles beside it (exit 134 before).
+    again = subprocess.run([sys.executable, os.path.join(root, "train.py"), "--resume", d, "--quiet"],
+                           capture_output=True, text=True, cwd=root)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "trained to iteration 2" in again.stdout and "terminate called" not in again.stderr
+
+
+def test_process_age_counts_from_the_process_start_imports_included():
+    import subprocess
+    import sys
+
+    code = "import time; time.sleep(0.6); from advjax import cli; print(cli.process_age())"
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    age = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root,
+                               check=True).stdout)
+    assert 0.6 <= age < 30
