@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 
 import jax
 import numpy as np
@@ -126,6 +127,23 @@ def latest_saved_step(run_dir: str) -> int | None:
     return max(steps, default=None)
 
 
+def _drop_closed_loop_callbacks() -> None:
+    """Installs (once) an unraisable-exception hook that drops "Event loop is closed" RuntimeErrors: TensorStore
+    finishes the reads of a damaged checkpoint after orbax has closed their event loop, and each would print
+    a traceback around the one-line error. Every other unraisable exception goes to the previous hook."""
+    previous = sys.unraisablehook
+    if getattr(previous, "_advjax", False):
+        return
+
+    def hook(unraisable):
+        exc = unraisable.exc_value
+        if isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed":
+            return
+        previous(unraisable)
+    hook._advjax = True
+    sys.unraisablehook = hook
+
+
 class Checkpoints:
     """Orbax checkpoints of a TrainState in `run_dir/checkpoints`, keeping the last `keep`."""
 
@@ -154,6 +172,7 @@ class Checkpoints:
         step = self.manager.latest_step()
         if step is None:
             raise ValueError("no checkpoint to resume from in this run directory")
+        _drop_closed_loop_callbacks()
         target = _to_tree(template, self.include_buffer)
         try:
             restored = self._restore(step, target)

@@ -994,3 +994,19 @@ def test_process_age_counts_from_the_process_start_imports_included():
     age = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root,
                                check=True).stdout)
     assert 0.6 <= age < 30
+
+
+def test_a_damaged_checkpoint_file_is_one_line_and_exit_1(capsys, tmp_path):
+    import glob
+
+    d = str(tmp_path / "run")
+    assert train_cli.main(["--task", "PointReach", "--preset", "tiny", "--iterations", "2", "--out", d,
+                           "--quiet", "--target-episodes", "0"]) == 0
+    capsys.readouterr()
+    data = glob.glob(os.path.join(d, "checkpoints", "2", "default", "ocdbt.process_0", "d", "*"))
+    assert data
+    for path in data:  # the arrays' bytes overwritten
+        with open(path, "wb") as f:
+            f.write(os.urandom(100))
+    err = _error(capsys, ["--resume", d, "--iterations", "4"], 1)
+    assert "checkpoint 2 cannot be restored" in err and "Event loop is closed" not in err
