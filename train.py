@@ -139,11 +139,15 @@ def agent_flags(args) -> tuple[dict, dict]:
     return both, own
 
 
+def check_preset(name: str) -> None:
+    if name not in PRESETS:
+        raise UsageError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+
+
 def build_config(args) -> TrainConfig:
     """The preset (for the task) with every flag given over it."""
     name = preset_name(args)
-    if name not in PRESETS:
-        raise UsageError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    check_preset(name)
     flags = config_flags(args)
     task = flags.pop("task", None) or TrainConfig.task
     if task not in envs.task_names():
@@ -195,8 +199,7 @@ def check_resume_options(args, saved: TrainConfig, options: dict) -> None:
         raise UsageError(f"--resume {args.resume}: the run was started with save_buffer="
                          f"{options.get('save_buffer', True)}; drop {flag}")
     if args.preset is not None:
-        if args.preset not in PRESETS:
-            raise UsageError(f"unknown preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
+        check_preset(args.preset)
         both, own = agent_flags(args)
         flagged = set(config_flags(args)) | ({"protagonist", "adversary"} if both else set()) | (
             {"adversary"} if own else set())
@@ -209,9 +212,7 @@ def check_resume_options(args, saved: TrainConfig, options: dict) -> None:
 
 def resumed_config(args):
     """The checkpoint's config; flags may only extend the run (--iterations) or repeat its values."""
-    if not os.path.exists(os.path.join(args.resume, "config.json")):
-        raise UsageError(f"{args.resume} is not a run directory (no config.json); pass the --out of a train.py run")
-    saved, options = checkpoint.read_config(args.resume)  # a corrupt config.json: ValueError, exit 1
+    saved, options = checkpoint.read_config(args.resume)
     check_resume_options(args, saved, options)
     given = config_flags(args)
     if "population" in options and ("alpha" in given or "seed" in given or args.seeds is not None):

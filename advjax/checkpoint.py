@@ -21,6 +21,7 @@ import orbax.checkpoint as ocp
 from flax import serialization
 
 from advjax.policy import export_policy
+from advjax.cli import UsageError
 from advjax.config import SACConfig, TrainConfig
 from advjax.acting import NORM_CLIP
 from advjax.types import TrainState
@@ -55,16 +56,14 @@ def write_config(run_dir: str, cfg: TrainConfig, options: dict) -> None:
 
 def record_iterations(run_dir: str, iterations: int) -> None:
     """Sets config.json's iterations (what a resume with --iterations extends the run to), so that a plain
-    --resume later continues to the same end; written to a temporary file and renamed, so never half-written."""
+    --resume later continues to the same end."""
     path = os.path.join(run_dir, "config.json")
     with open(path) as f:
         raw = json.load(f)
     if raw["config"]["iterations"] == iterations:
         return
     raw["config"]["iterations"] = iterations
-    with open(path + ".tmp", "w") as f:
-        json.dump(raw, f, indent=1)
-    os.replace(path + ".tmp", path)
+    _replace_file(path, json.dumps(raw, indent=1))
 
 
 def trim_metrics(path: str, iteration: int) -> None:
@@ -77,15 +76,22 @@ def trim_metrics(path: str, iteration: int) -> None:
         lines = f.readlines()
     keep = [line for line in lines if not line.strip() or json.loads(line).get("iteration", 0) <= iteration]
     if len(keep) != len(lines):
-        with open(path + ".tmp", "w") as f:
-            f.writelines(keep)
-        os.replace(path + ".tmp", path)
+        _replace_file(path, "".join(keep))
+
+
+def _replace_file(path: str, text: str) -> None:
+    """Writes `text` to a temporary file beside `path` and renames it over `path`: never half-written."""
+    with open(path + ".tmp", "w") as f:
+        f.write(text)
+    os.replace(path + ".tmp", path)
 
 
 def read_config(run_dir: str) -> tuple[TrainConfig, dict]:
+    """(config, options) of config.json; a UsageError where there is none (not a run: exit 2), a ValueError
+    where it is corrupt (exit 1)."""
     path = os.path.join(run_dir, "config.json")
     if not os.path.exists(path):
-        raise ValueError(f"{run_dir} is not a run directory (no config.json); pass the --out of a train.py run")
+        raise UsageError(f"{run_dir} is not a run directory (no config.json); pass the --out of a train.py run")
     try:
         with open(path) as f:
             raw = json.load(f)

@@ -51,9 +51,7 @@ def load(path: str) -> Policy:
         return _load_export(path)
     if not os.path.isdir(path):
         raise UsageError(f"run directory {path} does not exist")
-    if not os.path.isfile(os.path.join(path, "config.json")):
-        raise UsageError(f"{path} is not a run directory (no config.json); pass the --out of a train.py run")
-    cfg, options = checkpoint.read_config(path)  # a corrupt config.json: ValueError (exit 1)
+    cfg, options = checkpoint.read_config(path)
     template = jax.jit(make_trainer(make_env(cfg.task, cfg.physics), cfg).init)(jax.random.key(cfg.seed))
     ckpts = checkpoint.Checkpoints(path, include_buffer=options.get("save_buffer", True))
     if ckpts.latest_step() is None:
@@ -90,7 +88,7 @@ def load_all(path: str) -> list:
     the members' exports, each protagonist with its own adversary)."""
     if not (os.path.isdir(path) and os.path.isfile(os.path.join(path, "config.json"))):
         return [load(path)]
-    _, options = checkpoint.read_config(path)  # a corrupt config.json: ValueError (exit 1)
+    _, options = checkpoint.read_config(path)
     pop = options.get("population")
     if not pop:
         if os.path.isdir(os.path.join(path, "checkpoints")):

@@ -420,8 +420,13 @@ ACTOR_METRICS = ("actor_loss", "temperature_loss", "entropy")  # zero on the ste
 
 
 def mean_metrics(metrics: Metrics) -> Metrics:
-    """The mean over a leading axis of updates' metrics; the actor's only over the updates that ran it."""
-    ran = metrics["actor_updated"]
-    count = jnp.maximum(jnp.sum(ran, axis=0), 1.0)
-    return {k: jnp.sum(v * ran, axis=0) / count if k in ACTOR_METRICS else jnp.mean(v, axis=0)
-            for k, v in metrics.items()}
+    """The mean over a leading axis of metrics (of updates, bursts or rollouts; other keys alongside are plain
+    means); an agent's ACTOR_METRICS weighted by its `actor_updated` (the same prefix, e.g. "pro/"), the share
+    of each entry's updates that ran the actor, so that they average only the updates that did."""
+    def mean(k, v):
+        prefix, _, name = k.rpartition("/")
+        ran = metrics.get(f"{prefix}/actor_updated" if prefix else "actor_updated")
+        if name not in ACTOR_METRICS or ran is None:
+            return jnp.mean(v, axis=0)
+        return jnp.sum(v * ran, axis=0) / jnp.maximum(jnp.sum(ran, axis=0), 1.0)
+    return {k: mean(k, v) for k, v in metrics.items()}

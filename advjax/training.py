@@ -213,7 +213,7 @@ def rollout_and_learn(p: Parts, ts: TrainState, learner: Role):
 
 def phase(p: Parts, ts: TrainState, learner: Role, n_rollouts: int):
     ts, m = jax.lax.scan(lambda s, _: rollout_and_learn(p, s, learner), ts, None, length=n_rollouts)
-    return ts, jax.tree.map(jnp.mean, m)
+    return ts, mean_metrics(m)
 
 
 def prefixed(who: Role, metrics: dict) -> dict:

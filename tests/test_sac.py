@@ -363,6 +363,12 @@ def test_mean_metrics_averages_the_actors_losses_over_the_updates_that_ran_it(de
         np.testing.assert_allclose(mean[k], np.asarray(stacked[k])[ran].mean(), rtol=1e-6)
     assert abs(float(mean["entropy"])) > 1e-3  # the skipped steps' zeros would halve it
     np.testing.assert_allclose(mean["critic_loss"], np.asarray(stacked["critic_loss"]).mean(), rtol=1e-6)
+    # Over rollouts of a simultaneous phase: each agent's entries weighted by its own share of actor updates.
+    rollouts = {"pro/entropy": jnp.asarray([1.0, 3.0]), "pro/actor_updated": jnp.asarray([1.0, 0.5]),
+                "adv/entropy": jnp.asarray([2.0, 4.0]), "adv/actor_updated": jnp.asarray([0.0, 1.0]),
+                "pro/return": jnp.asarray([10.0, 20.0])}
+    m = mean_metrics(rollouts)
+    np.testing.assert_allclose([m["pro/entropy"], m["adv/entropy"], m["pro/return"]], [(1 + 1.5) / 1.5, 4.0, 15.0])
 
 
 # ---------------------------------------------------------------- fused update
