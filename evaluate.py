@@ -18,7 +18,7 @@ import shutil
 import sys
 import types
 
-from advjax import cli, compile_cache, cpu_pool, report_format, reports, runs
+from advjax import checkpoint, cli, compile_cache, cpu_pool, report_format, reports, runs
 from advjax.cli import UsageError
 from advjax.compile_cache import NO_CACHE_HELP
 from advjax.evaluation import TABLE_ALPHAS, aggregate_seeds, device_name
@@ -305,4 +305,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.exit_now(main(), checkpoint.reads_abandoned))  # in a process of its own only

@@ -302,4 +302,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.exit_now(main(), checkpoint.reads_abandoned))  # in a process of its own only

@@ -105,6 +105,23 @@ def incompatible_fields(saved: TrainConfig, requested: TrainConfig) -> list[str]
     return [k for k in a if k not in RESUMABLE_CHANGES and a[k] != b[k]]
 
 
+# The key of the config in a checkpoint's orbax step metadata.
+CONFIG_KEY = "advjax_config"
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    """A config dict with the agents' fields as "protagonist.critic_lr" and so on."""
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+    return out
+
+
+def _short(value) -> str:
+    text = json.dumps(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 # AgentState fields as checkpoints before the rename of the SAC temperature's fields called them.
 OLD_AGENT_NAMES = {"log_temperature": "log_alpha", "temperature_opt_state": "alpha_opt_state"}
 
@@ -150,11 +167,24 @@ def _drop_closed_loop_callbacks() -> None:
     sys.unraisablehook = hook
 
 
+_reads_abandoned = False
+
+
+def reads_abandoned() -> bool:
+    """Whether a restore failed on a damaged checkpoint in this process: orbax leaves that restore's array reads
+    unfinished, and at interpreter shutdown each prints a traceback (hundreds of lines after the one-line error),
+    so a command-line tool ends with os._exit then (cli.exit_now)."""
+    return _reads_abandoned
+
+
 class Checkpoints:
     """Orbax checkpoints of a TrainState in `run_dir/checkpoints`, keeping the last `keep`."""
 
-    def __init__(self, run_dir: str, include_buffer: bool = True, keep: int = 2):
+    def __init__(self, run_dir: str, include_buffer: bool = True, keep: int = 2, config: TrainConfig | None = None):
+        """With `config`, every checkpoint records it (in orbax's step metadata) and `restore` refuses one that a
+        config differing in more than RESUMABLE_CHANGES made (a checkpoints/ folder copied from another run)."""
         self.include_buffer = include_buffer
+        self.config = config
         self.manager = ocp.CheckpointManager(
             os.path.abspath(os.path.join(run_dir, "checkpoints")),
             options=ocp.CheckpointManagerOptions(max_to_keep=keep, enable_async_checkpointing=False),
@@ -164,8 +194,31 @@ class Checkpoints:
         return self.manager.latest_step()
 
     def save(self, step: int, ts: TrainState) -> None:
-        self.manager.save(step, args=ocp.args.StandardSave(_to_tree(ts, self.include_buffer)))
+        made_by = {CONFIG_KEY: config_to_dict(self.config)} if self.config is not None else None
+        self.manager.save(step, args=ocp.args.StandardSave(_to_tree(ts, self.include_buffer)),
+                          custom_metadata=made_by)
         self.manager.wait_until_finished()
+
+    def _check_made_by(self, step: int) -> None:
+        """Raises a ValueError where checkpoint `step` records a config that differs from self.config in a field
+        a resume may not change; checkpoints that record none (written before configs were recorded) pass."""
+        if self.config is None:
+            return
+        try:  # orbax's step metadata file (the manager's own reader warns about the items it does not restore)
+            with open(os.path.join(self.manager.directory, str(step), "_CHECKPOINT_METADATA")) as f:
+                saved = (json.load(f).get("custom_metadata") or {}).get(CONFIG_KEY)
+        except (OSError, ValueError, AttributeError):  # unreadable: the restore itself reports the damage
+            return
+        if not saved:
+            return
+        ours = _flat(json.loads(json.dumps(config_to_dict(self.config))))  # tuples as lists, as saved
+        saved = _flat(saved)
+        differ = [k for k in ours if k not in RESUMABLE_CHANGES and saved.get(k) != ours[k]]
+        if differ:
+            shown = "; ".join(f"{k}: {_short(saved.get(k))} there, {_short(ours[k])} here" for k in differ[:3])
+            more = f" and {len(differ) - 3} more" if len(differ) > 3 else ""
+            raise ValueError(f"checkpoint {step} was made by another config ({shown}{more}); use it from the run "
+                             f"directory that made it, or train afresh into a new --out")
 
     def _restore(self, step: int, target: dict) -> dict:
         return self.manager.restore(step, args=ocp.args.StandardRestore(target))
@@ -178,6 +231,7 @@ class Checkpoints:
         step = self.manager.latest_step()
         if step is None:
             raise ValueError("no checkpoint to resume from in this run directory")
+        self._check_made_by(step)
         _drop_closed_loop_callbacks()
         target = _to_tree(template, self.include_buffer)
         try:
@@ -187,9 +241,13 @@ class Checkpoints:
                 restored = _renamed(self._restore(step, _renamed(target, OLD_AGENT_NAMES)),
                                     {v: k for k, v in OLD_AGENT_NAMES.items()})
             except Exception:  # noqa: BLE001
+                global _reads_abandoned
+                _reads_abandoned = True
+                why = str(e).splitlines()[0].split(" See full TensorStore details")[0][:200]
                 raise ValueError(
-                    f"checkpoint {step} cannot be restored into this config ({type(e).__name__}: "
-                    f"{str(e).splitlines()[0][:200]}); it is corrupt or was made with another config"
+                    f"checkpoint {step} cannot be restored into this config ({type(e).__name__}: {why}); it is "
+                    f"corrupt (without {os.path.join('checkpoints', str(step))} a resume starts from the checkpoint "
+                    f"before it, if any) or was made with another config"
                 ) from None
         if not self.include_buffer:
             restored["buffer"] = serialization.to_state_dict(template.buffer)

@@ -89,9 +89,10 @@ def process_age() -> float:
 
 
 def exit_now(rc: int, busy: Callable[[], bool]) -> int:
-    """`rc`; but where `busy()` says a native thread (a background XLA compile) is still running, the process
-    ends here with os._exit(rc) after flushing stdout and stderr, since interpreter shutdown under such a
-    thread aborts with exit 134 instead of rc. Call it last, once every file is closed."""
+    """`rc`; but where `busy()` says interpreter shutdown would go wrong (a native thread such as a background
+    XLA compile still running, which aborts it with exit 134 instead of rc; or a damaged checkpoint's
+    abandoned reads, which print a traceback each), the process ends here with os._exit(rc) after flushing
+    stdout and stderr. Call it last, once every file is closed."""
     if busy():
         sys.stdout.flush()
         sys.stderr.flush()

@@ -359,7 +359,7 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print):
     clock_start = time.perf_counter() if opts.clock_start is None else opts.clock_start
     env = make_env(cfg, opts, log)
     trainer, mesh, (init, warmup, train_chunk) = make_programs(env, cfg, opts, log)
-    ckpts = checkpoint.Checkpoints(opts.run_dir, include_buffer=opts.save_buffer)  # saved jointly by every process
+    ckpts = checkpoint.Checkpoints(opts.run_dir, include_buffer=opts.save_buffer, config=cfg)  # saved by every process
     primary = jax.process_index() == 0  # several hosts: only process 0 writes config, metrics and policies
     if jax.process_count() > 1:  # every process has checked the run directory before process 0 writes
         multihost_utils.sync_global_devices("advjax train: run directory checked")

@@ -53,7 +53,7 @@ def load(path: str) -> Policy:
         raise UsageError(f"run directory {path} does not exist")
     cfg, options = checkpoint.read_config(path)
     template = jax.jit(make_trainer(make_env(cfg.task, cfg.physics), cfg).init)(jax.random.key(cfg.seed))
-    ckpts = checkpoint.Checkpoints(path, include_buffer=options.get("save_buffer", True))
+    ckpts = checkpoint.Checkpoints(path, include_buffer=options.get("save_buffer", True), config=cfg)
     if ckpts.latest_step() is None:
         raise UsageError(f"{path} has no checkpoint yet; train it (train.py --resume {path}) or pass its exports")
     try:

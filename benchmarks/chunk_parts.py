@@ -53,7 +53,8 @@ def main(argv=None) -> dict:
     trainer = training.make_trainer(env, cfg)
     parts = trainer.train_chunk.args[0]  # the Parts the trainer's functions close over
     fresh = jax.jit(trainer.warmup)(jax.jit(trainer.init)(jax.random.key(cfg.seed)))
-    trained = checkpoint.Checkpoints(args.run_dir, include_buffer=options.get("save_buffer", True)).restore(fresh)
+    trained = checkpoint.Checkpoints(args.run_dir, include_buffer=options.get("save_buffer", True),
+                                    config=cfg).restore(fresh)
     n_updates = cfg.updates_per_rollout
     learn = jax.jit(lambda ts, k: training.learn(parts, ts, Role.PRO, k, n_updates)[1])
     rollout = jax.jit(lambda ts, k: parts.acting.rollout(ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats,

@@ -4,6 +4,7 @@ import dataclasses
 import json
 import os
 import re
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -12,7 +13,7 @@ import pytest
 
 import envs
 import train as train_cli
-from advjax import checkpoint, disturbance, host
+from advjax import checkpoint, disturbance, host, runs
 from advjax.evaluation import evaluate_policies, make_evaluator, make_target_check, target_met
 from advjax.policy import load_policy
 from advjax.config import SACConfig
@@ -605,11 +606,37 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
     assert "protagonist" in _error(capsys, ["--resume", d, "--fused-update"], 2)
     with open(os.path.join(d, "config.json")) as f:
         saved = json.load(f)
-    # A checkpoint whose shapes do not match the config is refused, and the files are left untouched.
+    # Checkpoints copied into a run of another config are refused by the config each records, also where
+    # every shape matches (a learning rate, the disturbance amplitude), for training and for evaluation;
+    # the files are left untouched.
+    other = str(tmp_path / "other")
+    shutil.copytree(d, other)
+    changed = json.loads(json.dumps(saved))
+    changed["config"]["protagonist"]["critic_lr"] = 0.5
+    changed["config"]["alpha"] = 0.25
+    with open(os.path.join(other, "config.json"), "w") as f:
+        json.dump(changed, f)
+    before = sorted(os.listdir(os.path.join(other, "checkpoints")))
+    err = _error(capsys, ["--resume", other, "--iterations", "4"], 1)
+    assert "made by another config" in err and "alpha: " in err and "protagonist.critic_lr: " in err
+    assert f"{saved['config']['protagonist']['critic_lr']} there, 0.5 here" in err
+    assert sorted(os.listdir(os.path.join(other, "checkpoints"))) == before
+    assert os.path.getsize(os.path.join(other, "metrics.jsonl")) == os.path.getsize(os.path.join(d, "metrics.jsonl"))
+    with pytest.raises(ValueError, match="made by another config"):
+        runs.load(other)
+    # A checkpoint without a recorded config (written before configs were recorded) is still checked by
+    # its shapes: one that does not match the config is refused.
     saved["config"]["protagonist"]["hidden"] = [8]
     with open(os.path.join(d, "config.json"), "w") as f:
         json.dump(saved, f)
     before = sorted(os.listdir(os.path.join(d, "checkpoints")))
+    for step in before:  # drop the recorded config
+        meta = os.path.join(d, "checkpoints", step, "_CHECKPOINT_METADATA")
+        with open(meta) as f:
+            raw = json.load(f)
+        raw["custom_metadata"] = {}
+        with open(meta, "w") as f:
+            json.dump(raw, f)
     assert "cannot be restored" in _error(capsys, ["--resume", d, "--iterations", "4"], 1)
     assert sorted(os.listdir(os.path.join(d, "checkpoints"))) == before
     with open(os.path.join(d, "config.json"), "w") as f:
@@ -1010,3 +1037,28 @@ def test_a_damaged_checkpoint_file_is_one_line_and_exit_1(capsys, tmp_path):
             f.write(os.urandom(100))
     err = _error(capsys, ["--resume", d, "--iterations", "4"], 1)
     assert "checkpoint 2 cannot be restored" in err and "Event loop is closed" not in err
+    assert "TensorStore details" not in err and os.path.join("checkpoints", "2") in err
+
+
+@pytest.mark.slow
+def test_a_damaged_checkpoint_is_one_line_on_stderr_of_both_tools(tmp_path):
+    """As processes: orbax leaves the failed restore's reads unfinished, and each would print a traceback at
+    interpreter shutdown, after the one-line error; neither tool's stderr has more than that line."""
+    import glob
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    d = str(tmp_path / "run")
+    assert train_cli.main(["--task", "PointReach", "--preset", "tiny", "--iterations", "2", "--out", d,
+                           "--quiet", "--target-episodes", "0"]) == 0
+    for path in glob.glob(os.path.join(d, "checkpoints", "2", "default", "ocdbt.process_0", "d", "*")):
+        with open(path, "wb") as f:
+            f.write(os.urandom(100))
+    metrics = open(os.path.join(d, "metrics.jsonl")).read()
+    for tool in (["train.py", "--resume", d, "--iterations", "4"], ["evaluate.py", d, "--episodes", "4"]):
+        done = subprocess.run([sys.executable, *tool], capture_output=True, text=True, cwd=root, timeout=600)
+        assert done.returncode == 1, done.stderr[-2000:]
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: ") and "cannot be restored" in lines[0], lines[:5]
+    assert open(os.path.join(d, "metrics.jsonl")).read() == metrics
