@@ -225,13 +225,9 @@ def resumed_config(args):
                                         adversary=dataclasses.replace(saved.adversary, **both, **own))
     except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
-    for b in checkpoint.incompatible_fields(saved, requested):
-        was, asked = getattr(saved, b), getattr(requested, b)
-        if b in AGENTS:  # name the agent's field that differs
-            f = next(f.name for f in dataclasses.fields(was) if getattr(was, f.name) != getattr(asked, f.name))
-            b, was, asked = f"{b} {f}", getattr(was, f), getattr(asked, f)
-        raise UsageError(f"--resume {args.resume}: the checkpoint was made with {b}={was!r} but {asked!r} was "
-                         "asked; drop that flag or start a new run with --out")
+    for b, was, asked in checkpoint.config_differences(saved, requested)[:1]:  # an agent's field: "protagonist x"
+        raise UsageError(f"--resume {args.resume}: the checkpoint was made with {b.replace('.', ' ')}={was!r} but "
+                         f"{asked!r} was asked; drop that flag or start a new run with --out")
     if iterations is not None:
         if math.gcd(iterations, saved.iterations_per_chunk) != saved.iterations_per_chunk:
             raise UsageError(f"--iterations must be a multiple of {saved.iterations_per_chunk} to resume this run")

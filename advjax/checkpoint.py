@@ -105,16 +105,22 @@ def incompatible_fields(saved: TrainConfig, requested: TrainConfig) -> list[str]
     return [k for k in a if k not in RESUMABLE_CHANGES and a[k] != b[k]]
 
 
+def config_differences(saved: TrainConfig, requested: TrainConfig) -> list[tuple[str, object, object]]:
+    """(field, saved value, requested value) for each of incompatible_fields(saved, requested); an agent's
+    (a SACConfig's) fields that differ as "protagonist.critic_lr" and so on."""
+    out = []
+    for name in incompatible_fields(saved, requested):
+        was, asked = getattr(saved, name), getattr(requested, name)
+        if dataclasses.is_dataclass(was):
+            out += [(f"{name}.{f.name}", getattr(was, f.name), getattr(asked, f.name)) for f in dataclasses.fields(was)
+                    if getattr(was, f.name) != getattr(asked, f.name)]
+        else:
+            out.append((name, was, asked))
+    return out
+
+
 # The key of the config in a checkpoint's orbax step metadata.
 CONFIG_KEY = "advjax_config"
-
-
-def _flat(d: dict, prefix: str = "") -> dict:
-    """A config dict with the agents' fields as "protagonist.critic_lr" and so on."""
-    out = {}
-    for k, v in d.items():
-        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
-    return out
 
 
 def _short(value) -> str:
@@ -207,15 +213,12 @@ class Checkpoints:
         try:  # orbax's step metadata file (the manager's own reader warns about the items it does not restore)
             with open(os.path.join(self.manager.directory, str(step), "_CHECKPOINT_METADATA")) as f:
                 saved = (json.load(f).get("custom_metadata") or {}).get(CONFIG_KEY)
-        except (OSError, ValueError, AttributeError):  # unreadable: the restore itself reports the damage
+            made_by = config_from_dict(saved) if saved else None
+        except (OSError, ValueError, AttributeError, KeyError, TypeError):  # the restore reports damage itself
             return
-        if not saved:
-            return
-        ours = _flat(json.loads(json.dumps(config_to_dict(self.config))))  # tuples as lists, as saved
-        saved = _flat(saved)
-        differ = [k for k in ours if k not in RESUMABLE_CHANGES and saved.get(k) != ours[k]]
+        differ = config_differences(made_by, self.config) if made_by else []
         if differ:
-            shown = "; ".join(f"{k}: {_short(saved.get(k))} there, {_short(ours[k])} here" for k in differ[:3])
+            shown = "; ".join(f"{k}: {_short(was)} there, {_short(ours)} here" for k, was, ours in differ[:3])
             more = f" and {len(differ) - 3} more" if len(differ) > 3 else ""
             raise ValueError(f"checkpoint {step} was made by another config ({shown}{more}); use it from the run "
                              f"directory that made it, or train afresh into a new --out")
