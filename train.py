@@ -47,7 +47,7 @@ from advjax.config import (COMPUTE_DTYPES, IMPLS, PRESETS, TINY_AGENT, RunOption
 from advjax.host import env_backend, first_non_finite, make_device_mesh, parameters_finite, run_summary  # noqa: F401
 from advjax.host_format import seconds_or_never  # noqa: F401
 from advjax.population import member_name
-from advjax.types import Algo, Mode
+from advjax.types import Algo, Mode, alpha_problem
 
 AGENTS = ("protagonist", "adversary")  # TrainConfig's SACConfig fields: set by the agents' own flags
 SAC_SKIP = ("objective",)  # set from TrainConfig.adversary_objective, not a flag
@@ -56,7 +56,7 @@ ADVERSARY_HELP = "adversary only: {comment} (default: as --{field})"
 
 
 def parse_alphas(text: str) -> tuple[float, ...]:
-    """The --alpha flag: one or several comma-separated finite amplitudes >= 0."""
+    """The --alpha flag: one or several comma-separated amplitudes in [0, MAX_ALPHA]."""
     try:
         values = tuple(float(x) for x in str(text).split(",") if x.strip())
     except ValueError:
@@ -64,8 +64,8 @@ def parse_alphas(text: str) -> tuple[float, ...]:
     if not values:
         raise UsageError("--alpha is empty; give e.g. 0.6 or 0.2,0.4,0.6,0.8")
     for a in values:
-        if not (math.isfinite(a) and a >= 0):
-            raise UsageError(f"alpha must be a finite number >= 0, got {a}")
+        if (problem := alpha_problem(a, "--alpha")) is not None:
+            raise UsageError(problem)
     return values
 
 

@@ -12,7 +12,8 @@ import math
 from typing import Any
 
 
-from advjax.types import ADVERSARY_OBJECTIVES, ALGOS, MODES, OBJECTIVES, SCHEDULES, Algo, Mode, Objective, Schedule, Source
+from advjax.types import (ADVERSARY_OBJECTIVES, ALGOS, MODES, OBJECTIVES, SCHEDULES, Algo, Mode, Objective, Schedule,
+                          Source, alpha_problem)
 
 COMPUTE_DTYPES = ("float32", "bfloat16")
 
@@ -113,7 +114,7 @@ class TrainConfig:
     task: str = "DClawTurnFixed"  # task name for envs.make
     physics: str = "fast"  # physics profile of MJX tasks ("fast" for training)
     algo: str = Algo.ADV_SAC  # "adv-sac" (protagonist + adversary) or "sac" (adversary locked to zero)
-    alpha: float = 0.6  # disturbance amplitude of the internal mode (the paper trains at 0.6)
+    alpha: float = 0.6  # disturbance amplitude of the internal mode, in [0, 2] (the paper trains at 0.6)
     disturbance_mode: str = Mode.INTERNAL  # "internal" (joint space) or "external" (a second robot)
     adversary_objective: str = Objective.CONSISTENT  # "consistent" (SAC on -r) or "literal" (the paper's form)
     num_envs: int = 16  # envs stepped together; one rollout is num_envs episodes
@@ -151,10 +152,9 @@ class TrainConfig:
                 raise ValueError(msg)
 
         check(self.algo in ALGOS, f"unknown algo {self.algo!r}; choose one of {', '.join(ALGOS)}")
-        check(
-            isinstance(self.alpha, (int, float)) and math.isfinite(self.alpha) and self.alpha >= 0,
-            f"alpha must be a finite number >= 0, got {self.alpha}",
-        )
+        for name in ("alpha", "target_alpha"):
+            problem = alpha_problem(getattr(self, name), name)
+            check(problem is None, problem)
         check(self.disturbance_mode in MODES, f"unknown disturbance mode {self.disturbance_mode!r}")
         check(
             self.adversary_objective in ADVERSARY_OBJECTIVES,
@@ -165,8 +165,6 @@ class TrainConfig:
         check(self.her_k >= 0, f"her_k must be >= 0, got {self.her_k}")
         check(self.adversary_her_k is None or self.adversary_her_k >= 0,
               f"adversary_her_k must be >= 0 or None, got {self.adversary_her_k}")
-        check(math.isfinite(self.target_alpha) and self.target_alpha >= 0,
-              f"target_alpha must be a finite number >= 0, got {self.target_alpha}")
         for name in ("target_noise_success", "target_adversary_success"):
             value = getattr(self, name)
             check(value is None or 0 <= value <= 1, f"{name} must be a rate in [0, 1] or None, got {value}")

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from advjax.networks import LOG_STD_MAX, LOG_STD_MIN
-from advjax.types import MODES, SOURCES, Mode, Source
+from advjax.types import MODES, SOURCES, Mode, Source, alpha_problem
 
 
 def combine(mode: str, a_pro: jax.Array, a_adv: jax.Array, alpha: jax.Array) -> jax.Array:
@@ -82,8 +82,8 @@ class Disturbance:
     def __init__(self, source: str, alpha: float, adversary=None, rng=None, deterministic: bool = False,
                  action_size: int = 9):
         source = host_source(source)
-        if not (math.isfinite(alpha) and alpha >= 0):
-            raise ValueError(f"alpha must be a finite number >= 0, got {alpha}")
+        if (problem := alpha_problem(alpha)) is not None:
+            raise ValueError(problem)
         if source == Source.ADVERSARY and adversary is None:
             raise ValueError("the adversary source needs an adversary policy")
         self.source, self.alpha, self.adversary = source, float(alpha), adversary

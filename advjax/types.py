@@ -8,6 +8,7 @@ strings, and they are hashable static arguments of jitted functions.
 from __future__ import annotations
 
 import enum
+import numbers
 from typing import Any, Callable, NamedTuple
 
 import flax.struct
@@ -56,6 +57,21 @@ class Objective(enum.StrEnum):
 class Schedule(enum.StrEnum):
     ALTERNATING = "alternating"  # Algorithm 1: protagonist phase, then adversary phase
     SIMULTANEOUS = "simultaneous"  # both agents update after every rollout
+
+
+# The largest disturbance amplitude anything accepts. In the internal mode an adversary at alpha 2 can already set
+# every joint wherever it likes whatever the protagonist does (|a_pro| <= 1, so a_pro + 2 a_adv covers [-1, 1]);
+# above 2 only uniform noise changes, towards bang-bang. The paper tests 0 to 1.4.
+MAX_ALPHA = 2.0
+
+
+def alpha_problem(value, name: str = "alpha") -> str | None:
+    """None when `value` is a disturbance amplitude in [0, MAX_ALPHA], else the one-line message that says so."""
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and 0 <= value <= MAX_ALPHA
+    if ok:
+        return None
+    return (f"{name} must be an amplitude in [0, {MAX_ALPHA:g}], got {value} (at {MAX_ALPHA:g} the adversary "
+            "alone sets every joint; the paper tests 0 to 1.4)")
 
 
 ROLES = tuple(Role)

@@ -471,6 +471,7 @@ def test_cli_rejects_bad_input_with_one_line(exports, capsys, tmp_path):
         (["--disturb", "storm"], "unknown --disturb"),
         (["--disturb", "none"], "unknown --disturb"),  # no disturbance is spelled "zero"
         (["--disturb", "random", "--alpha", "-0.5"], "--alpha"),
+        (["--disturb", "random", "--alpha", "2.5"], "--alpha must be an amplitude in [0, 2]"),
         (["--disturb", "adversary"], "--adversary"),
         (["--sim-latency", "0.1"], "need --sim"),
         (["--sim", "--sim-noise", "-1"], "--sim-noise"),

@@ -83,7 +83,12 @@ def test_bad_input_one_line_errors(tiny_run, tmp_path, capsys):
     assert "does not exist" in _error(capsys, [str(tmp_path / "nope")])
     assert "unknown condition" in _error(capsys, [tiny_run, "--sources", "zero,wind"])
     assert "empty" in _error(capsys, [tiny_run, "--alphas", ","])
-    assert ">= 0" in _error(capsys, [tiny_run, "--alphas", "-1"])
+    assert "--alphas must be an amplitude in [0, 2], got -1" in _error(capsys, [tiny_run, "--alphas", "-1"])
+    assert "got 2.5" in _error(capsys, [tiny_run, "--alphas", "0,2.5"])
+    for flag in ("--video-alpha", "--valve-alpha", "--mismatch-alpha"):
+        assert f"{flag} must be an amplitude in [0, 2], got 3" in _error(capsys, [tiny_run, flag, "3"])
+    assert "--sweep-max must be an amplitude" in _error(capsys, [tiny_run, "--sweep", "--sweep-max", "5"])
+    assert "--exploit-alphas must be" in _error(capsys, [tiny_run, "--exploit", "--exploit-alphas", "0.5,4"])
     assert "not a run directory" in _error(capsys, [str(tmp_path)])
     broken = tmp_path / "broken"
     broken.mkdir()

@@ -479,11 +479,28 @@ def _error(capsys, argv, code):
     return err
 
 
+def test_alpha_is_bounded_by_max_alpha_everywhere_it_is_taken():
+    from advjax.disturbance import Disturbance
+    from advjax.types import MAX_ALPHA
+
+    assert TrainConfig(alpha=MAX_ALPHA).alpha == 2.0 and Disturbance("random", MAX_ALPHA).alpha == 2.0
+    for bad in (MAX_ALPHA + 0.01, -0.01, float("nan"), float("inf"), True):
+        with pytest.raises(ValueError, match=r"alpha must be an amplitude in \[0, 2\]"):
+            TrainConfig(alpha=bad)
+        with pytest.raises(ValueError, match=r"alpha must be an amplitude in \[0, 2\]"):
+            Disturbance("random", bad)
+    with pytest.raises(ValueError, match="target_alpha must be an amplitude"):
+        TrainConfig(target_alpha=2.5)
+
+
 def test_cli_bad_input_fails_fast_with_one_line(capsys, tmp_path):
     assert "unknown task" in _error(capsys, ["--task", "Nope", "--out", str(tmp_path / "x")], 2)
     assert "unknown algo" in _error(capsys, ["--algo", "ppo", "--out", str(tmp_path / "x")], 2)
     assert "alpha" in _error(capsys, ["--alpha", "-0.1", "--out", str(tmp_path / "x")], 2)
     assert "alpha" in _error(capsys, ["--alpha", "nan", "--out", str(tmp_path / "x")], 2)
+    assert "--alpha must be an amplitude in [0, 2], got 2.5" in _error(
+        capsys, ["--alpha", "0.6,2.5", "--out", str(tmp_path / "x")], 2)
+    assert "target_alpha must be an amplitude" in _error(capsys, ["--target-alpha", "3", "--out", str(tmp_path / "x")], 2)
     assert "larger than buffer_capacity" in _error(
         capsys, ["--batch-size", "512", "--buffer-capacity", "256", "--out", str(tmp_path / "x")], 2)
     assert "not a run directory" in _error(capsys, ["--resume", str(tmp_path / "missing")], 2)

@@ -90,10 +90,12 @@ def _load(path: str, what: str):
 
 
 def _validate(args) -> None:
+    from advjax.types import alpha_problem
+
     if args.disturb not in DISTURBANCES:
         raise UsageError(f"unknown --disturb {args.disturb!r}; choose one of {', '.join(DISTURBANCES)}")
-    if args.alpha is not None and not (math.isfinite(args.alpha) and args.alpha >= 0):
-        raise UsageError(f"--alpha must be a finite number >= 0, got {args.alpha}")
+    if args.alpha is not None and (problem := alpha_problem(args.alpha, "--alpha")) is not None:
+        raise UsageError(problem)
     if args.disturb == "adversary" and not args.adversary:
         raise UsageError("--disturb adversary needs --adversary PATH")
     if args.episodes < 1:
