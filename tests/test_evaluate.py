@@ -84,11 +84,6 @@ def test_bad_input_one_line_errors(tiny_run, tmp_path, capsys):
     assert "unknown condition" in _error(capsys, [tiny_run, "--sources", "zero,wind"])
     assert "empty" in _error(capsys, [tiny_run, "--alphas", ","])
     assert "--alphas must be an amplitude in [0, 2], got -1" in _error(capsys, [tiny_run, "--alphas", "-1"])
-    assert "got 2.5" in _error(capsys, [tiny_run, "--alphas", "0,2.5"])
-    for flag in ("--video-alpha", "--valve-alpha", "--mismatch-alpha"):
-        assert f"{flag} must be an amplitude in [0, 2], got 3" in _error(capsys, [tiny_run, flag, "3"])
-    assert "--sweep-max must be an amplitude" in _error(capsys, [tiny_run, "--sweep", "--sweep-max", "5"])
-    assert "--exploit-alphas must be" in _error(capsys, [tiny_run, "--exploit", "--exploit-alphas", "0.5,4"])
     assert "not a run directory" in _error(capsys, [str(tmp_path)])
     broken = tmp_path / "broken"
     broken.mkdir()
@@ -297,10 +292,15 @@ def test_bad_exploit_and_sweep_flags_one_line_errors(tmp_path, capsys):
     assert "--exploit-seeds must be >= 1" in _error(capsys, [run, "--exploit", "--exploit-seeds", "0"])
     assert "bad --exploit-* setting" in _error(capsys, [run, "--exploit", "--exploit-hidden", "a,b"])
     assert "bad --exploit-* setting" in _error(capsys, [run, "--exploit", "--exploit-iterations", "0"])
-    assert "--exploit needs amplitudes" in _error(capsys, [run, "--exploit", "--alphas", "0"])
+    assert "--exploit needs non-zero amplitudes" in _error(capsys, [run, "--exploit", "--alphas", "0"])
     assert "--sweep-step must be > 0" in _error(capsys, [run, "--sweep", "--sweep-step", "0"])
     assert "for --mismatch-source" in _error(capsys, [run, "--mismatch", "--mismatch-source", "wind"])
-    assert "--valve-alpha must be >= 0" in _error(capsys, [run, "--valve-alpha", "-1"])
+    assert "--valve-alpha must be an amplitude in [0, 2], got -1" in _error(capsys, [run, "--valve-alpha", "-1"])
+    assert "got 2.5" in _error(capsys, [run, "--alphas", "0,2.5"])
+    for flag in ("--video-alpha", "--valve-alpha", "--mismatch-alpha"):
+        assert f"{flag} must be an amplitude in [0, 2], got 3" in _error(capsys, [run, flag, "3"])
+    assert "--sweep-max must be an amplitude" in _error(capsys, [run, "--sweep", "--sweep-max", "5"])
+    assert "--exploit-alphas must be" in _error(capsys, [run, "--exploit", "--exploit-alphas", "0.5,4"])
     # checked in the order of the flags' help: --alphas before --sources before --episodes
     assert "--alphas" in _error(capsys, [run, "--episodes", "0", "--sources", "wind", "--alphas", ","])
     assert "unknown condition 'wind'" in _error(capsys, [run, "--episodes", "0", "--sources", "wind"])
