@@ -23,7 +23,7 @@ from advjax.cli import UsageError
 from advjax.compile_cache import NO_CACHE_HELP
 from advjax.evaluation import TABLE_ALPHAS, aggregate_seeds, device_name
 from advjax.exploit import ExploitBudget
-from advjax.types import SOURCES, Source, alpha_problem
+from advjax.types import SOURCES, Source
 from envs import robel
 from envs.dclaw import PROFILES as DCLAW_PROFILES
 
@@ -146,17 +146,11 @@ def options(args: argparse.Namespace) -> EvalOptions:
     return opts
 
 
-def _check_alphas(alphas, flag: str) -> None:
-    for a in alphas:
-        if (problem := alpha_problem(a, flag)) is not None:
-            raise UsageError(problem)
-
-
 def _table_options(opts: EvalOptions, given: dict, args) -> dict:
     out = {}
     if "alphas" in given:
         out["alphas"] = parse_floats(given["alphas"], "--alphas")
-        _check_alphas(out["alphas"], "--alphas")
+        cli.check_amplitudes(out["alphas"], "--alphas")
     if "sources" in given:
         out["sources"] = tuple(s.strip() for s in given["sources"].split(",") if s.strip())
         for s in out["sources"]:
@@ -168,15 +162,15 @@ def _table_options(opts: EvalOptions, given: dict, args) -> dict:
 
 
 def _figure_options(opts: EvalOptions, given: dict, args) -> dict:
-    if opts.sweep and not opts.sweep_step > 0:
-        raise UsageError(f"--sweep-step must be > 0, got {opts.sweep_step}")
     if opts.sweep:
-        _check_alphas([opts.sweep_max], "--sweep-max")
+        if not opts.sweep_step > 0:
+            raise UsageError(f"--sweep-step must be > 0, got {opts.sweep_step}")
+        cli.check_amplitudes([opts.sweep_max], "--sweep-max")
     if opts.mismatch and opts.mismatch_source not in SOURCES:
         raise UsageError(f"unknown condition {opts.mismatch_source!r} for --mismatch-source")
-    _check_alphas([opts.mismatch_alpha], "--mismatch-alpha")
+    cli.check_amplitudes([opts.mismatch_alpha], "--mismatch-alpha")
     if opts.valve_alpha is not None:
-        _check_alphas([opts.valve_alpha], "--valve-alpha")
+        cli.check_amplitudes([opts.valve_alpha], "--valve-alpha")
     return {}
 
 
@@ -184,7 +178,7 @@ def _video_options(opts: EvalOptions, given: dict, args) -> dict:
     if opts.video_episodes < 1:
         raise UsageError(f"--video-episodes must be >= 1, got {opts.video_episodes}")
     if opts.video_alpha is not None:
-        _check_alphas([opts.video_alpha], "--video-alpha")
+        cli.check_amplitudes([opts.video_alpha], "--video-alpha")
     fmt = opts.video_format.lstrip(".").lower()
     if fmt not in VIDEO_FORMATS:
         raise UsageError(f"unknown --video-format {fmt!r}; choose from {', '.join(VIDEO_FORMATS)}")
@@ -219,7 +213,7 @@ def _exploit_options(opts: EvalOptions, given: dict, args) -> dict:
     alphas = parse_floats(text, "--exploit-alphas") if text else tuple(a for a in opts.alphas if a > 0)
     if not alphas:
         raise UsageError("--exploit needs non-zero amplitudes (--exploit-alphas, or non-zero --alphas)")
-    _check_alphas(alphas, "--exploit-alphas")
+    cli.check_amplitudes(alphas, "--exploit-alphas")
     budget = cli.given(args, ExploitBudget, prefix="exploit-", skip=EXPLOIT_SKIP)
     try:
         if "hidden" in budget:

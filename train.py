@@ -47,7 +47,7 @@ from advjax.config import (COMPUTE_DTYPES, IMPLS, PRESETS, TINY_AGENT, RunOption
 from advjax.host import env_backend, first_non_finite, make_device_mesh, parameters_finite, run_summary  # noqa: F401
 from advjax.host_format import seconds_or_never  # noqa: F401
 from advjax.population import member_name
-from advjax.types import Algo, Mode, alpha_problem
+from advjax.types import Algo, Mode
 
 AGENTS = ("protagonist", "adversary")  # TrainConfig's SACConfig fields: set by the agents' own flags
 SAC_SKIP = ("objective",)  # set from TrainConfig.adversary_objective, not a flag
@@ -63,9 +63,7 @@ def parse_alphas(text: str) -> tuple[float, ...]:
         raise UsageError(f"--alpha must be a number or comma-separated numbers, got {text!r}") from None
     if not values:
         raise UsageError("--alpha is empty; give e.g. 0.6 or 0.2,0.4,0.6,0.8")
-    for a in values:
-        if (problem := alpha_problem(a, "--alpha")) is not None:
-            raise UsageError(problem)
+    cli.check_amplitudes(values, "--alpha")
     return values
 
 
@@ -225,9 +223,11 @@ def resumed_config(args):
                                         adversary=dataclasses.replace(saved.adversary, **both, **own))
     except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
-    for b, was, asked in checkpoint.config_differences(saved, requested)[:1]:  # an agent's field: "protagonist x"
-        raise UsageError(f"--resume {args.resume}: the checkpoint was made with {b.replace('.', ' ')}={was!r} but "
-                         f"{asked!r} was asked; drop that flag or start a new run with --out")
+    differ = checkpoint.config_differences(saved, requested)
+    if differ:  # the first; an agent's field reads "protagonist critic_lr"
+        field, was, asked = differ[0]
+        raise UsageError(f"--resume {args.resume}: the checkpoint was made with {field.replace('.', ' ')}={was!r} "
+                         f"but {asked!r} was asked; drop that flag or start a new run with --out")
     if iterations is not None:
         if math.gcd(iterations, saved.iterations_per_chunk) != saved.iterations_per_chunk:
             raise UsageError(f"--iterations must be a multiple of {saved.iterations_per_chunk} to resume this run")

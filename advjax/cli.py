@@ -26,7 +26,8 @@ from comment, default and field.
 the `#` comment lines directly above it; a field with neither shares the comment lines above the group of
 fields it directly follows.
 
-`UsageError`: bad input, for a CLI to report as one line `error: ...` with exit status 2.
+`UsageError`: bad input, for a CLI to report as one line `error: ...` with exit status 2; `check_amplitudes(values,
+flag)` raises one for a disturbance amplitude out of range.
 """
 
 from __future__ import annotations
@@ -44,12 +45,21 @@ import types as pytypes
 import typing
 from typing import Any, Callable
 
+from advjax.types import alpha_problem
+
 HELP = "{comment} (default: {default})"  # the help of a flag: the field's comment and its default
 _GIVEN = "_given_flags"  # the Namespace attribute that records which dests were given on the command line
 
 
 class UsageError(Exception):
     """Bad input: reported as one line, exit status 2."""
+
+
+def check_amplitudes(values, flag: str) -> None:
+    """A UsageError naming `flag` for the first of `values` outside [0, advjax.types.MAX_ALPHA]."""
+    for value in values:
+        if (problem := alpha_problem(value, flag)) is not None:
+            raise UsageError(problem)
 
 
 def exit_status(body: Callable[[], Any], interrupted: str | Callable[[], str] = "interrupted") -> int:

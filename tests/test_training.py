@@ -500,7 +500,8 @@ def test_cli_bad_input_fails_fast_with_one_line(capsys, tmp_path):
     assert "alpha" in _error(capsys, ["--alpha", "nan", "--out", str(tmp_path / "x")], 2)
     assert "--alpha must be an amplitude in [0, 2], got 2.5" in _error(
         capsys, ["--alpha", "0.6,2.5", "--out", str(tmp_path / "x")], 2)
-    assert "target_alpha must be an amplitude" in _error(capsys, ["--target-alpha", "3", "--out", str(tmp_path / "x")], 2)
+    assert "target_alpha must be an amplitude" in _error(capsys, ["--target-alpha", "3", "--out", str(tmp_path / "x")],
+                                                          2)
     assert "larger than buffer_capacity" in _error(
         capsys, ["--batch-size", "512", "--buffer-capacity", "256", "--out", str(tmp_path / "x")], 2)
     assert "not a run directory" in _error(capsys, ["--resume", str(tmp_path / "missing")], 2)
