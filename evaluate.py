@@ -98,7 +98,7 @@ def shown_defaults() -> types.SimpleNamespace:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+    p = cli.Parser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     comments = cli.field_comments(EvalOptions)
     p.add_argument("runs", nargs="+", help=comments["runs"])
@@ -118,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_floats(text: str, what: str) -> tuple[float, ...]:
     try:
-        values = tuple(float(x) for x in text.split(",") if x.strip())
+        values = tuple(float(x) for x in cli.comma_items(text))
     except ValueError:
         raise UsageError(f"{what} must be comma-separated numbers, got {text!r}") from None
     if not values:
@@ -152,7 +152,10 @@ def _table_options(opts: EvalOptions, given: dict, args) -> dict:
         out["alphas"] = parse_floats(given["alphas"], "--alphas")
         cli.check_amplitudes(out["alphas"], "--alphas")
     if "sources" in given:
-        out["sources"] = tuple(s.strip() for s in given["sources"].split(",") if s.strip())
+        try:
+            out["sources"] = tuple(cli.comma_items(given["sources"]))
+        except ValueError as e:
+            raise UsageError(f"--sources must be comma-separated conditions: {e}") from None
         for s in out["sources"]:
             if s not in SOURCES:
                 raise UsageError(f"unknown condition {s!r}; choose from {', '.join(SOURCES)}")
@@ -211,13 +214,15 @@ def _exploit_options(opts: EvalOptions, given: dict, args) -> dict:
         raise UsageError(f"--exploit-seeds must be >= 1, got {opts.exploit_seeds}")
     text = given.get("exploit_alphas")
     alphas = parse_floats(text, "--exploit-alphas") if text else tuple(a for a in opts.alphas if a > 0)
-    if not alphas:
+    if not alphas or 0 in alphas:
         raise UsageError("--exploit needs non-zero amplitudes (--exploit-alphas, or non-zero --alphas)")
     cli.check_amplitudes(alphas, "--exploit-alphas")
+    if len(set(alphas)) < len(alphas):
+        raise UsageError(f"--exploit-alphas lists an amplitude twice: {text}")
     budget = cli.given(args, ExploitBudget, prefix="exploit-", skip=EXPLOIT_SKIP)
     try:
         if "hidden" in budget:
-            budget["hidden"] = tuple(int(x) for x in budget["hidden"].split(","))
+            budget["hidden"] = cli.parse_int_tuple(budget["hidden"])
         budget = dataclasses.replace(opts.exploit_budget, **budget)
     except ValueError as e:
         raise UsageError(f"bad --exploit-* setting: {e}") from None

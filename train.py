@@ -58,7 +58,7 @@ ADVERSARY_HELP = "adversary only: {comment} (default: as --{field})"
 def parse_alphas(text: str) -> tuple[float, ...]:
     """The --alpha flag: one or several comma-separated amplitudes in [0, MAX_ALPHA]."""
     try:
-        values = tuple(float(x) for x in str(text).split(",") if x.strip())
+        values = tuple(float(x) for x in cli.comma_items(text))
     except ValueError:
         raise UsageError(f"--alpha must be a number or comma-separated numbers, got {text!r}") from None
     if not values:
@@ -77,7 +77,7 @@ def parse_args(argv):
 
 def make_parser() -> argparse.ArgumentParser:
     """train.py's flags: the TrainConfig, SACConfig and RunOptions fields' (advjax.cli) and a few more."""
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+    p = cli.Parser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default=None,
                    help=f"one of {', '.join(PRESETS)} (default: gpu where JAX sees a GPU, else cpu)")
@@ -231,6 +231,10 @@ def resumed_config(args):
     if iterations is not None:
         if math.gcd(iterations, saved.iterations_per_chunk) != saved.iterations_per_chunk:
             raise UsageError(f"--iterations must be a multiple of {saved.iterations_per_chunk} to resume this run")
+        done = checkpoint.latest_saved_step(args.resume)
+        if done is not None and iterations < done:
+            raise UsageError(f"--resume {args.resume}: its checkpoint is at iteration {done}, past --iterations "
+                             f"{iterations}; give at least {done} (a run is only extended)")
         saved = dataclasses.replace(saved, iterations=iterations)
     return saved, options
 
@@ -246,19 +250,34 @@ def run_setup(args, started: float) -> tuple[TrainConfig, RunOptions]:
             raise UsageError(f"--resume {args.resume}: a single run cannot become a population; use --out")
         options.update(run_dir=args.resume, resume=True, save_buffer=stored.get("save_buffer", True),
                        members=list(zip(pop["alphas"], pop["seeds"])) if pop else None)
-        return cfg, RunOptions(**options, clock_start=started)
+        return cfg, run_options(**options, clock_start=started)
     cfg = build_config(args)
     members = population_members(args, cfg)
     kind = "pop" if members else f"s{cfg.seed}"
     run_dir = options.pop("run_dir", None) or os.path.join("runs", f"{cfg.task}-{cfg.algo}-{preset_name(args)}-{kind}")
     if os.path.exists(os.path.join(run_dir, "config.json")):
         raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
-    parent = os.path.abspath(run_dir)
-    while not os.path.exists(parent):
-        parent = os.path.dirname(parent)
-    if not os.path.isdir(parent) or not os.access(parent, os.W_OK):
-        raise UsageError(f"cannot create {run_dir}: {parent} is not a writable directory; pick another --out")
-    return cfg, RunOptions(run_dir, **options, members=members, clock_start=started)
+    cli.check_writable_dir(run_dir, "--out")
+    return cfg, run_options(run_dir, **options, members=members, clock_start=started)
+
+
+def already_trained(cfg: TrainConfig, opts: RunOptions) -> str | None:
+    """Where a resumed run's checkpoint is already at its last iteration, the line to print instead of training
+    (which would rewrite its summary); else None."""
+    done = checkpoint.latest_saved_step(opts.run_dir) if opts.resume else None
+    if done is None or done < cfg.iterations:
+        return None
+    return (f"{opts.run_dir} is already trained to iteration {done} of {cfg.iterations}; nothing was changed "
+            f"(extend it: --resume {opts.run_dir} --iterations N, N > {done}; evaluate it: python evaluate.py "
+            f"{opts.run_dir})")
+
+
+def run_options(run_dir: str, **options) -> RunOptions:
+    """RunOptions(run_dir, **options), a value it refuses a UsageError."""
+    try:
+        return RunOptions(run_dir, **options)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
 
 
 def train(cfg, run_dir: str, log=print, **options):
@@ -292,6 +311,9 @@ def main(argv=None):
         cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
         cfg, opts = run_setup(args, started)
         where = opts.run_dir
+        if (done := already_trained(cfg, opts)) is not None:
+            print(done)
+            return
         host.run(cfg, opts)
 
     return cli.exit_now(cli.exit_status(body, interrupted), host.stop_background_compiles)

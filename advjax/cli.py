@@ -27,7 +27,10 @@ the `#` comment lines directly above it; a field with neither shares the comment
 fields it directly follows.
 
 `UsageError`: bad input, for a CLI to report as one line `error: ...` with exit status 2; `check_amplitudes(values,
-flag)` raises one for a disturbance amplitude out of range.
+flag)` raises one for a disturbance amplitude out of range, `check_writable_dir(path, flag)` for a directory that
+cannot be made. `Parser`: an ArgumentParser whose own errors (a missing argument, a value its type refuses) are
+one line with exit status 2 as well, not the usage block. `comma_items(text)`: the items of a comma-separated
+list, refusing an empty one ("0.2,,0.4").
 """
 
 from __future__ import annotations
@@ -53,6 +56,36 @@ _GIVEN = "_given_flags"  # the Namespace attribute that records which dests were
 
 class UsageError(Exception):
     """Bad input: reported as one line, exit status 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse's parser with its errors as one line (`error: ... (see PROG --help)`), exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"error: {message} (see {self.prog} --help)\n")
+
+
+def comma_items(text: str) -> list[str]:
+    """The stripped items of the comma-separated `text` ([] where it has none: "", ","); a ValueError for an
+    empty item among others ("0.2,,0.4")."""
+    items = [x.strip() for x in str(text).split(",")]
+    if not any(items):
+        return []
+    if "" in items:
+        raise ValueError(f"empty item in {text!r}")
+    return items
+
+
+def check_writable_dir(path: str, flag: str) -> None:
+    """A UsageError naming `flag` unless `path` is a directory or can be made one (its nearest existing
+    ancestor is a writable directory)."""
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise UsageError(f"{flag} {path} is a file, not a directory; pick another {flag}")
+    parent = os.path.abspath(path)
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent) or not os.access(parent, os.W_OK):
+        raise UsageError(f"cannot create {path}: {parent} is not a writable directory; pick another {flag}")
 
 
 def check_amplitudes(values, flag: str) -> None:
@@ -159,8 +192,11 @@ def _field_name(line: list) -> str | None:
 
 
 def parse_int_tuple(text: str) -> tuple[int, ...]:
-    """Parses "64,64" as (64, 64)."""
-    return tuple(int(x) for x in text.split(",") if x.strip())
+    """Parses "64,64" as (64, 64); a ValueError for an empty list or item."""
+    values = tuple(int(x) for x in comma_items(text))
+    if not values:
+        raise ValueError("empty list")
+    return values
 
 
 parse_int_tuple.__name__ = "comma-separated int"

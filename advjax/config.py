@@ -25,7 +25,8 @@ def _check(ok: bool, message: str) -> None:
 
 def _positive_int_tuple(name: str, value: Any) -> tuple[int, ...]:
     widths = tuple(value)
-    _check(all(isinstance(w, int) and w > 0 for w in widths), f"{name} must contain positive ints, got {value!r}")
+    _check(len(widths) > 0 and all(isinstance(w, int) and w > 0 for w in widths),
+           f"{name} must be one or more positive ints, got {value!r}")
     return widths
 
 
@@ -349,3 +350,12 @@ class RunOptions:
     def __post_init__(self):
         if self.members is not None:
             object.__setattr__(self, "members", tuple(tuple(m) for m in self.members))
+        for name, least in (("max_chunks", 1), ("devices", 1), ("warp_contacts_per_env", 1), ("eval_episodes", 0),
+                            ("target_episodes", 0)):
+            value = getattr(self, name)
+            _check(value is None or (isinstance(value, int) and value >= least),
+                   f"--{name.replace('_', '-')} must be an int >= {least}, got {value!r}")
+        _check(self.time_limit is None or self.time_limit > 0,
+               f"--time-limit must be a number of seconds > 0, got {self.time_limit!r}")
+        _check(not self.stop_at_target or self.target_episodes >= 1,
+               "--stop-at-target needs the target check; give --target-episodes >= 1")

@@ -157,10 +157,6 @@ class TargetWatch:
 # ---- setting a run up ---------------------------------------------------------------------------------------------
 def make_env(cfg: TrainConfig, opts: RunOptions, log):
     """The task's env under opts.impl; usage errors for options that do not fit."""
-    if opts.stop_at_target and opts.target_episodes < 1:
-        raise UsageError("--stop-at-target needs the target check; give --target-episodes >= 1")
-    if opts.target_episodes < 0:
-        raise UsageError(f"--target-episodes must be >= 0, got {opts.target_episodes}")
     batch = max(cfg.num_envs, opts.eval_episodes, opts.target_episodes) * (len(opts.members) if opts.members else 1)
     env_kwargs = env_backend(cfg.task, opts.impl, opts.warp_contacts_per_env, batch)
     try:

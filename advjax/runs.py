@@ -50,7 +50,8 @@ def load(path: str) -> Policy:
     if path.endswith(".npz"):
         return _load_export(path)
     if not os.path.isdir(path):
-        raise UsageError(f"run directory {path} does not exist")
+        raise UsageError(f"{path} is a file, not a run directory or a policy_*.npz export" if os.path.exists(path)
+                         else f"run directory {path} does not exist")
     cfg, options = checkpoint.read_config(path)
     template = jax.jit(make_trainer(make_env(cfg.task, cfg.physics), cfg).init)(jax.random.key(cfg.seed))
     ckpts = checkpoint.Checkpoints(path, include_buffer=options.get("save_buffer", True), config=cfg)

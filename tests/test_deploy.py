@@ -477,6 +477,8 @@ def test_cli_rejects_bad_input_with_one_line(exports, capsys, tmp_path):
         (["--sim", "--sim-noise", "-1"], "--sim-noise"),
         (["--episodes", "0"], "--episodes"),
         (["--mjx", "maybe"], "--mjx"),
+        (["--log-dir", os.path.abspath(__file__)], "is a file, not a directory"),
+        (["--log-dir", os.path.join(os.path.abspath(__file__), "logs")], "is not a writable directory"),
     ]
     for extra, words in cases:
         assert main(["--policy", exports["pro"]] + extra) == 2

@@ -85,6 +85,14 @@ def test_bad_input_one_line_errors(tiny_run, tmp_path, capsys):
     assert "empty" in _error(capsys, [tiny_run, "--alphas", ","])
     assert "--alphas must be an amplitude in [0, 2], got -1" in _error(capsys, [tiny_run, "--alphas", "-1"])
     assert "not a run directory" in _error(capsys, [str(tmp_path)])
+    assert "config.json is a file, not a run directory or a policy_*.npz export" in _error(
+        capsys, [os.path.join(tiny_run, "config.json")])
+    assert "--alphas must be comma-separated numbers, got '0.5,,1'" in _error(capsys, [tiny_run, "--alphas", "0.5,,1"])
+    assert "empty item in 'zero,,random'" in _error(capsys, [tiny_run, "--sources", "zero,,random"])
+    with pytest.raises(SystemExit) as e:  # argparse's own refusals: one line too (advjax.cli.Parser)
+        evaluate.main([])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "required: runs" in err and err.count("\n") == 1
     broken = tmp_path / "broken"
     broken.mkdir()
     (broken / "config.json").write_text('{"config": {')  # a damaged file: exit 1, one line
@@ -301,6 +309,9 @@ def test_bad_exploit_and_sweep_flags_one_line_errors(tmp_path, capsys):
         assert f"{flag} must be an amplitude in [0, 2], got 3" in _error(capsys, [run, flag, "3"])
     assert "--sweep-max must be an amplitude" in _error(capsys, [run, "--sweep", "--sweep-max", "5"])
     assert "--exploit-alphas must be" in _error(capsys, [run, "--exploit", "--exploit-alphas", "0.5,4"])
+    assert "non-zero amplitudes" in _error(capsys, [run, "--exploit", "--exploit-alphas", "0,0.5"])
+    assert "lists an amplitude twice: 0.5,0.5" in _error(capsys, [run, "--exploit", "--exploit-alphas", "0.5,0.5"])
+    assert "empty item" in _error(capsys, [run, "--exploit", "--exploit-hidden", "64,,64"])
     # checked in the order of the flags' help: --alphas before --sources before --episodes
     assert "--alphas" in _error(capsys, [run, "--episodes", "0", "--sources", "wind", "--alphas", ","])
     assert "unknown condition 'wind'" in _error(capsys, [run, "--episodes", "0", "--sources", "wind"])

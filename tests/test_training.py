@@ -493,6 +493,38 @@ def test_alpha_is_bounded_by_max_alpha_everywhere_it_is_taken():
         TrainConfig(target_alpha=2.5)
 
 
+def _parser_error(capsys, argv):
+    """A value argparse itself refuses: exit 2 with one line (cli.Parser), not the usage block."""
+    with pytest.raises(SystemExit) as e:
+        train_cli.main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.startswith("error: ") and err.count("\n") == 1, err
+    return err
+
+
+def test_cli_malformed_lists_and_run_options_are_refused_before_anything_runs(capsys, tmp_path):
+    out = ["--task", "PointReach", "--out", str(tmp_path / "x")]
+    assert "argument --hidden: invalid comma-separated int value: '64,,64'" in _parser_error(
+        capsys, [*out, "--hidden", "64,,64"])
+    assert "argument --hidden" in _parser_error(capsys, [*out, "--hidden", ","])
+    assert "argument --num-envs: invalid int value: 'abc' (see " in _parser_error(capsys, [*out, "--num-envs", "abc"])
+    assert "got '0.2,,0.4'" in _error(capsys, [*out, "--alpha", "0.2,,0.4"], 2)  # not a population of two
+    assert "--max-chunks must be an int >= 1, got -1" in _error(capsys, [*out, "--max-chunks", "-1"], 2)
+    assert "--time-limit must be a number of seconds > 0" in _error(capsys, [*out, "--time-limit", "-5"], 2)
+    assert "--eval-episodes must be an int >= 0, got -1" in _error(capsys, [*out, "--eval-episodes", "-1"], 2)
+    assert "--target-episodes must be an int >= 0" in _error(capsys, [*out, "--target-episodes", "-2"], 2)
+    assert "--warp-contacts-per-env" in _error(capsys, [*out, "--warp-contacts-per-env", "0"], 2)
+    assert "is a file, not a directory; pick another --out" in _error(
+        capsys, ["--task", "PointReach", "--out", os.path.abspath(__file__)], 2)
+    assert not os.path.exists(tmp_path / "x")
+    with pytest.raises(ValueError, match="hidden must be one or more positive ints"):
+        SACConfig(hidden=())
+    for bad in ({"max_chunks": 0}, {"devices": 0}, {"time_limit": float("nan")}, {"eval_episodes": 1.5}):
+        with pytest.raises(ValueError, match="must be"):
+            train_cli.RunOptions("d", **bad)
+    assert train_cli.RunOptions("d", max_chunks=1, time_limit=0.5, eval_episodes=0, target_episodes=0).max_chunks == 1
+
+
 def test_cli_bad_input_fails_fast_with_one_line(capsys, tmp_path):
     assert "unknown task" in _error(capsys, ["--task", "Nope", "--out", str(tmp_path / "x")], 2)
     assert "unknown algo" in _error(capsys, ["--algo", "ppo", "--out", str(tmp_path / "x")], 2)
@@ -1013,7 +1045,7 @@ def test_resume_records_the_extended_end_and_drops_rows_past_the_restored_checkp
     assert [(r["iteration"], r["member"]) for r in rows] == [(1.0, 0), (1.0, 1), (2.0, 0), (2.0, 1)]
 
 
-def test_a_finished_run_resumed_exits_0_not_with_the_compile_threads_abort(tmp_path):
+def test_a_finished_run_resumed_exits_0_and_changes_nothing(capsys, tmp_path):
     import subprocess
     import sys
 
@@ -1021,13 +1053,21 @@ def test_a_finished_run_resumed_exits_0_not_with_the_compile_threads_abort(tmp_p
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     cmd = [sys.executable, os.path.join(root, "train.py"), "--task", "PointReach", "--preset", "tiny",
            "--iterations", "2", "--quiet"]
-    first = subprocess.run([*cmd, "--out", d], capture_output=True, text=True, cwd=root)
+    first = subprocess.run([*cmd, "--iterations-per-chunk", "1", "--out", d], capture_output=True, text=True,
+                           cwd=root)
     assert first.returncode == 0, first.stderr[-2000:]
-    # Nothing left to train: the run ends while the target check still compiles beside it (exit 134 before).
+    files = ("summary.json", "metrics.jsonl", "config.json")
+    before = [open(os.path.join(d, f)).read() for f in files]
+    # Nothing left to train: said in one line, exit 0, and nothing is compiled or rewritten (its summary kept).
     again = subprocess.run([sys.executable, os.path.join(root, "train.py"), "--resume", d, "--quiet"],
                            capture_output=True, text=True, cwd=root)
     assert again.returncode == 0, again.stderr[-2000:]
-    assert "trained to iteration 2" in again.stdout and "terminate called" not in again.stderr
+    assert again.stdout.startswith(f"{d} is already trained to iteration 2 of 2; nothing was changed")
+    assert "terminate called" not in again.stderr
+    # Ending before the checkpoint is refused: a run is only extended.
+    assert "its checkpoint is at iteration 2, past --iterations 1" in _error(
+        capsys, ["--resume", d, "--iterations", "1"], 2)
+    assert [open(os.path.join(d, f)).read() for f in files] == before
 
 
 def test_process_age_counts_from_the_process_start_imports_included():

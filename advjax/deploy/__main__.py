@@ -9,21 +9,15 @@ import os
 import sys
 import time
 
+from advjax import cli
+from advjax.cli import UsageError
+
 EXIT_ERROR, EXIT_USAGE, EXIT_SAFETY, EXIT_INTERRUPT = 1, 2, 3, 130
-DISTURBANCES = ("zero", "random", "adversary")  # advjax.types.SOURCES, kept import-free here
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, no usage dump
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
-
-
-class UsageError(Exception):
-    pass
+DISTURBANCES = ("zero", "random", "adversary")  # advjax.types.SOURCES, in the order --help lists them
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="python -m advjax.deploy", description=(
+    p = cli.Parser(prog="python -m advjax.deploy", description=(
         "Run an exported DClawTurnFixed policy at 10 Hz on ROBEL's D'Claw (Dynamixel Protocol 2.0) or on a "
         "simulated bus backed by MuJoCo, with the paper's disturbances, safety stops, the scripted reset "
         "and per-step logs."))
@@ -90,12 +84,10 @@ def _load(path: str, what: str):
 
 
 def _validate(args) -> None:
-    from advjax.types import alpha_problem
-
     if args.disturb not in DISTURBANCES:
         raise UsageError(f"unknown --disturb {args.disturb!r}; choose one of {', '.join(DISTURBANCES)}")
-    if args.alpha is not None and (problem := alpha_problem(args.alpha, "--alpha")) is not None:
-        raise UsageError(problem)
+    if args.alpha is not None:
+        cli.check_amplitudes([args.alpha], "--alpha")
     if args.disturb == "adversary" and not args.adversary:
         raise UsageError("--disturb adversary needs --adversary PATH")
     if args.episodes < 1:
@@ -108,6 +100,8 @@ def _validate(args) -> None:
         v = getattr(args, name)
         if not (math.isfinite(v) and v >= 0):
             raise UsageError(f"--{name.replace('_', '-')} must be a finite number >= 0, got {v}")
+    if args.log_dir:
+        cli.check_writable_dir(args.log_dir, "--log-dir")
     if not args.sim and (args.sim_latency or args.sim_stale or args.sim_noise or args.sim_valve_start is not None):
         raise UsageError("--sim-latency, --sim-stale, --sim-noise and --sim-valve-start need --sim")
 
