@@ -161,6 +161,10 @@ def _table_options(opts: EvalOptions, given: dict, args) -> dict:
                 raise UsageError(f"unknown condition {s!r}; choose from {', '.join(SOURCES)}")
     if opts.episodes < 1:
         raise UsageError("--episodes must be >= 1")
+    if opts.out:  # checked now: the tables are written after the first policy's evaluation
+        if os.path.isdir(opts.out):
+            raise UsageError(f"--out {opts.out} is a directory; give a file, e.g. {os.path.join(opts.out, 'eval.json')}")
+        cli.check_writable_dir(os.path.dirname(os.path.abspath(opts.out)), "--out")
     return out
 
 
@@ -185,6 +189,8 @@ def _video_options(opts: EvalOptions, given: dict, args) -> dict:
     fmt = opts.video_format.lstrip(".").lower()
     if fmt not in VIDEO_FORMATS:
         raise UsageError(f"unknown --video-format {fmt!r}; choose from {', '.join(VIDEO_FORMATS)}")
+    if opts.video:
+        cli.check_writable_dir(opts.video, "--video")
     if opts.video and fmt == "mp4" and shutil.which("ffmpeg") is None:
         raise UsageError("--video-format mp4 needs an ffmpeg binary on PATH and none was found; use gif")
     return {"video_format": fmt, **({"video_size": parse_size(given["video_size"])} if "video_size" in given else {})}

@@ -89,6 +89,10 @@ def test_bad_input_one_line_errors(tiny_run, tmp_path, capsys):
         capsys, [os.path.join(tiny_run, "config.json")])
     assert "--alphas must be comma-separated numbers, got '0.5,,1'" in _error(capsys, [tiny_run, "--alphas", "0.5,,1"])
     assert "empty item in 'zero,,random'" in _error(capsys, [tiny_run, "--sources", "zero,,random"])
+    # Output paths are checked before the first (long) evaluation, not when its tables are written.
+    assert f"--out {tmp_path} is a directory; give a file" in _error(capsys, [tiny_run, "--out", str(tmp_path)])
+    assert "pick another --out" in _error(capsys, [tiny_run, "--out", os.path.join(tiny_run, "config.json", "e.json")])
+    assert "--video" in _error(capsys, [tiny_run, "--video", os.path.join(tiny_run, "config.json")])
     with pytest.raises(SystemExit) as e:  # argparse's own refusals: one line too (advjax.cli.Parser)
         evaluate.main([])
     err = capsys.readouterr().err
