@@ -161,9 +161,14 @@ def _table_options(opts: EvalOptions, given: dict, args) -> dict:
                 raise UsageError(f"unknown condition {s!r}; choose from {', '.join(SOURCES)}")
     if opts.episodes < 1:
         raise UsageError("--episodes must be >= 1")
+    real = [os.path.realpath(run) for run in opts.runs]  # a run given twice would count as two seeds of one method
+    for i, path in enumerate(real):
+        if path in real[:i]:
+            raise UsageError(f"{opts.runs[i]} is given twice (as {opts.runs[real.index(path)]}); give each run once")
     if opts.out:  # checked now: the tables are written after the first policy's evaluation
         if os.path.isdir(opts.out):
-            raise UsageError(f"--out {opts.out} is a directory; give a file, e.g. {os.path.join(opts.out, 'eval.json')}")
+            example = os.path.join(opts.out, "eval.json")
+            raise UsageError(f"--out {opts.out} is a directory; give a file, e.g. {example}")
         cli.check_writable_dir(os.path.dirname(os.path.abspath(opts.out)), "--out")
     return out
 
@@ -251,17 +256,16 @@ def run(opts: EvalOptions) -> None:
     """Every report `opts` asks for, per policy, printed and (with --out) written after each policy."""
     shared_adv = None
     if opts.adversary_from:
-        shared_adv = runs.load(opts.adversary_from)
-        shared_adv = shared_adv.adversary or shared_adv
+        shared_adv = runs.load_adversary(opts.adversary_from)
     print(f"evaluating on {device_name()}", flush=True)
     compiled, done, seed_groups = reports.Compiled(opts.episodes), Collected(), []
     for pro in [pol for path in opts.runs for pol in runs.load_all(path)]:
         p = reports.pair(pro, shared_adv or pro.adversary, opts.sources, opts.deterministic_adversary, compiled)
         res = evaluate_pairing(opts, p, compiled, done)
-        print(report_format.format_policy(res, p.cfg.disturbance_mode))
         seed_groups = aggregate_seeds(done.results)
-        if opts.out:  # after every policy: an evaluation cut short keeps the policies it finished
+        if opts.out:  # after every policy, before its table is shown: an evaluation cut short keeps what it showed
             report_format.write_tables(opts.out, done.results, seed_groups, done.two_arms)
+        print(report_format.format_policy(res, p.cfg.disturbance_mode))
     summary = report_format.format_summary(seed_groups, done.two_arms)
     if summary:
         print(summary)

@@ -262,10 +262,11 @@ def run_setup(args, started: float) -> tuple[TrainConfig, RunOptions]:
 
 
 def already_trained(cfg: TrainConfig, opts: RunOptions) -> str | None:
-    """Where a resumed run's checkpoint is already at its last iteration, the line to print instead of training
-    (which would rewrite its summary); else None."""
+    """Where a resumed run's checkpoint is already at its last iteration (its exports there, no evaluation
+    asked), the line to print instead of training; else None (host.run then rebuilds missing exports from the
+    checkpoint)."""
     done = checkpoint.latest_saved_step(opts.run_dir) if opts.resume else None
-    if done is None or done < cfg.iterations:
+    if done is None or done < cfg.iterations or opts.eval_episodes or host.exports_missing(opts.run_dir, opts.members):
         return None
     return (f"{opts.run_dir} is already trained to iteration {done} of {cfg.iterations}; nothing was changed "
             f"(extend it: --resume {opts.run_dir} --iterations N, N > {done}; evaluate it: python evaluate.py "

@@ -20,6 +20,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 from flax import serialization
 
+from advjax.files import replace_file
 from advjax.policy import export_policy
 from advjax.cli import UsageError
 from advjax.config import SACConfig, TrainConfig
@@ -63,27 +64,30 @@ def record_iterations(run_dir: str, iterations: int) -> None:
     if raw["config"]["iterations"] == iterations:
         return
     raw["config"]["iterations"] = iterations
-    _replace_file(path, json.dumps(raw, indent=1))
+    replace_file(path, json.dumps(raw, indent=1))
 
 
 def trim_metrics(path: str, iteration: int) -> None:
     """Drops metrics.jsonl's rows after `iteration` (the checkpoint a resume restored): rows are written
     before their chunk's checkpoint, so a run stopped between the two logged iterations it has to train
-    again."""
+    again. A torn last line (a kill or a full disk mid-write) is dropped too; an unreadable line before it
+    is a ValueError naming it."""
     if not os.path.exists(path):
         return
     with open(path) as f:
         lines = f.readlines()
-    keep = [line for line in lines if not line.strip() or json.loads(line).get("iteration", 0) <= iteration]
+    keep = []
+    for n, line in enumerate(lines, 1):
+        try:
+            row = json.loads(line) if line.strip() else {}
+        except json.JSONDecodeError as e:
+            if n == len(lines):
+                continue
+            raise ValueError(f"{path} line {n} is not a metrics row ({e}); delete that line and resume again") from None
+        if row.get("iteration", 0) <= iteration:
+            keep.append(line)
     if len(keep) != len(lines):
-        _replace_file(path, "".join(keep))
-
-
-def _replace_file(path: str, text: str) -> None:
-    """Writes `text` to a temporary file beside `path` and renames it over `path`: never half-written."""
-    with open(path + ".tmp", "w") as f:
-        f.write(text)
-    os.replace(path + ".tmp", path)
+        replace_file(path, "".join(keep))
 
 
 def read_config(run_dir: str) -> tuple[TrainConfig, dict]:

@@ -327,7 +327,7 @@ class RunOptions:
     resume: bool = False  # continue the run in run_dir from its latest checkpoint
     save_buffer: bool = True  # keep the replay buffer in checkpoints (smaller without; resume is then not exact)
     max_chunks: int | None = None  # stop after this many chunks in this invocation (resume later with --resume)
-    quiet: bool = False  # print only the final summary
+    quiet: bool = False  # no per-chunk progress lines (the set-up lines and the final summary still print)
     # Seconds: stop cleanly (checkpoint kept) after the first chunk that ends past this wall-clock; None: no limit.
     time_limit: float | None = None
     devices: int | None = None  # spread envs, replay and batches over the first N devices (None: all of them)

@@ -397,12 +397,20 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print):
         ts = run_chunks(loop, ts, chunk, ckpts, watch, started)
     if primary:
         writer.close()
+        if exports_missing(opts.run_dir, members):  # no chunk ran (a finished run, a time limit): from the checkpoint
+            export_all(opts.run_dir, ts, cfg, env, members)
     return ts, loop.history, env, trainer
 
 
 # ---- after training -------------------------------------------------------------------------------------------
 def member_config(cfg, alpha, seed):
     return dataclasses.replace(cfg, alpha=alpha, seed=seed)
+
+
+def exports_missing(run_dir: str, members=None) -> bool:
+    """Whether a protagonist export of the run (every member's, for a population) is missing."""
+    dirs = [os.path.join(run_dir, "members", member_name(a, s)) for a, s in members] if members else [run_dir]
+    return not all(os.path.isfile(os.path.join(d, "policy_protagonist.npz")) for d in dirs)
 
 
 def export_all(run_dir, ts, cfg, env, members=None):
@@ -431,16 +439,30 @@ def evaluate_after_training(env, trainer, ts, cfg, members, episodes, run_dir):
         json.dump(results if members else results[0], f, indent=1)
 
 
-def run_summary(history, members, iteration, env_steps, seconds, check_episodes) -> dict:
+def read_summary(run_dir: str) -> dict | None:
+    """The run's summary.json, or None where it has none (or an unreadable one, which the new one replaces)."""
+    try:
+        with open(os.path.join(run_dir, "summary.json")) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return None
+
+
+def run_summary(history, members, iteration, env_steps, seconds, check_episodes, previous=None) -> dict:
     """What the run reached (written to summary.json): per member the last target check's rates and the
     time to target (None if never reached in this invocation); for the run, the time at which every member
-    had reached it."""
+    had reached it. A member this invocation did not check keeps its row of `previous` (the summary a resumed
+    run had), so a resume that trains no chunk loses nothing."""
+    before = {m["name"]: m for m in (previous or {}).get("members", [])}
     rows = []
     for i, (alpha, seed) in enumerate(members):
         checks = [r for r in history if "time_to_target_s" in r and int(r.get("member", 0)) == i]
+        name = member_name(alpha, seed)
+        if not checks and name in before:
+            rows.append(before[name])
+            continue
         last = checks[-1] if checks else {}
-        rows.append({"name": member_name(alpha, seed), "alpha": alpha, "seed": seed,
-                     "time_to_target_s": last.get("time_to_target_s"),
+        rows.append({"name": name, "alpha": alpha, "seed": seed, "time_to_target_s": last.get("time_to_target_s"),
                      **{k.split("/", 1)[1] + "_success": v for k, v in last.items() if k.startswith("check/")}})
     times = [r["time_to_target_s"] for r in rows]
     return {"iteration": iteration, "env_steps": env_steps, "seconds": seconds, "check_episodes": check_episodes,
@@ -452,9 +474,10 @@ def run(cfg: TrainConfig, opts: RunOptions, log=print) -> dict:
     summary."""
     members = opts.members
     t0 = time.perf_counter()
+    previous = read_summary(opts.run_dir) if opts.resume else None
     ts, history, env, trainer = train(cfg, opts, log)
     summary = run_summary(history, members or [(cfg.alpha, cfg.seed)], first(ts.iteration),
-                          first(ts.env_steps), time.perf_counter() - t0, opts.target_episodes)
+                          first(ts.env_steps), time.perf_counter() - t0, opts.target_episodes, previous)
     if jax.process_index() == 0:  # several hosts: process 0 writes, as for metrics
         with open(os.path.join(opts.run_dir, "summary.json"), "w") as f:
             json.dump(summary, f, indent=1)

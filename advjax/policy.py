@@ -14,9 +14,12 @@ observation size and role, and `obs_clip` (the bound of the normalised input) wh
 
 from __future__ import annotations
 
+import io
 import json
 
 import numpy as np
+
+from advjax.files import replace_file
 
 FORMAT = "advjax-policy-v1"
 
@@ -42,8 +45,9 @@ def export_policy(path: str, actor_params, obs_mean, obs_std, meta: dict) -> Non
     for i, (k, b) in enumerate(hidden):
         arrays[f"hidden{i}_kernel"], arrays[f"hidden{i}_bias"] = k, b
     header = {"format": FORMAT, "n_hidden": len(hidden), **meta}
-    with open(path, "wb") as f:
-        np.savez(f, header=np.frombuffer(json.dumps(header).encode(), np.uint8), **arrays)
+    data = io.BytesIO()
+    np.savez(data, header=np.frombuffer(json.dumps(header).encode(), np.uint8), **arrays)
+    replace_file(path, data.getvalue())  # an interrupted export leaves the previous one
 
 
 class NumpyPolicy:

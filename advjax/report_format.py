@@ -10,6 +10,7 @@ import sys
 from advjax import plots
 from advjax.evaluation import aggregate_seeds, aggregate_valve_angles, cell_format, format_seed_table, format_table
 from advjax.exploit import format_exploit_seed_table, format_exploit_table
+from advjax.files import replace_file
 from advjax.reports import TWO_ARM_ALPHA, TWO_ARM_NAMES, TWO_ARM_TASK
 from advjax.runs import short_name
 from advjax.types import Algo, Mode, Source
@@ -108,26 +109,26 @@ def format_two_arm(entries: list) -> str:
 def write_tables(out: str, results: list, seed_groups: list, two_arms: list) -> None:
     """The results as JSON at `out`, the Markdown tables beside it (.md) and the seed groups (_seeds.json)."""
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    with open(out, "w") as f:
-        json.dump(results, f, indent=1)
-    with open(os.path.splitext(out)[0] + ".md", "w") as f:
-        for res in results:
-            f.write(f"## {res['run']} ({res['algo']})\n\n"
-                    + "".join(f"{t}\n\n" for t in success_tables(res, row_names(res))))
-            if "sim2sim" in res:
-                f.write(f"{format_sim2sim_entry(res['sim2sim'])}\n\n")
-            if "exploit" in res:
-                f.write(f"{format_exploit_table(res['exploit'], res['algo'])}\n\n")
-        for group in seed_groups:
-            f.write(f"## {group['algo']} over seeds {group['seeds']}\n\n"
-                    + "".join(f"{format_seed_table(group, m)}\n\n" for m in success_metrics(group) + ["return"]))
-            if "exploit" in group:
-                f.write(f"{format_exploit_seed_table(group)}\n\n")
-        if two_arms:
-            f.write(f"## Two-arm pick (Fig. 6)\n\n{format_two_arm(two_arms)}\n\n")
+    md = []
+    for res in results:
+        md.append(f"## {res['run']} ({res['algo']})\n\n"
+                  + "".join(f"{t}\n\n" for t in success_tables(res, row_names(res))))
+        if "sim2sim" in res:
+            md.append(f"{format_sim2sim_entry(res['sim2sim'])}\n\n")
+        if "exploit" in res:
+            md.append(f"{format_exploit_table(res['exploit'], res['algo'])}\n\n")
+    for group in seed_groups:
+        md.append(f"## {group['algo']} over seeds {group['seeds']}\n\n"
+                  + "".join(f"{format_seed_table(group, m)}\n\n" for m in success_metrics(group) + ["return"]))
+        if "exploit" in group:
+            md.append(f"{format_exploit_seed_table(group)}\n\n")
+    if two_arms:
+        md.append(f"## Two-arm pick (Fig. 6)\n\n{format_two_arm(two_arms)}\n\n")
+    # Each file whole (advjax.files): an interrupt while writing keeps the previous policy's tables.
+    replace_file(out, json.dumps(results, indent=1))
+    replace_file(os.path.splitext(out)[0] + ".md", "".join(md))
     if seed_groups:
-        with open(os.path.splitext(out)[0] + "_seeds.json", "w") as f:
-            json.dump(seed_groups, f, indent=1)
+        replace_file(os.path.splitext(out)[0] + "_seeds.json", json.dumps(seed_groups, indent=1))
 
 
 def write_figures(out_dir: str, sweeps: list, valves: list, mismatches: list, two_arms: list = ()) -> None:

@@ -38,6 +38,7 @@ class Policy:
     adversary: "Policy | None" = None  # the run's own adversary (Adv-SAC runs)
     can_sample: bool = True  # False for exports without a log-std head: use them deterministically
     seed: int | None = None  # the training seed, where known
+    role: str = "protagonist"  # "protagonist" or "adversary" (an export's header; a run's own adversary)
 
 
 def make_env(task: str, physics: str):
@@ -67,7 +68,7 @@ def load(path: str) -> Policy:
                  int(ts.env_steps), seed=cfg.seed)
     if cfg.algo == Algo.ADV_SAC:
         pro.adversary = Policy(path, *common, cfg.adversary.hidden, ts.adv.actor_params, stats(ts.obs_stats.adv),
-                               int(ts.env_steps), seed=cfg.seed)
+                               int(ts.env_steps), seed=cfg.seed, role="adversary")
     return pro
 
 
@@ -81,7 +82,20 @@ def _load_export(path: str) -> Policy:
         stats = NestedMeanStd(mean=pol.obs_mean, std=pol.obs_std)
     return Policy(path, m["task"], m["physics"], m["algo"], m["alpha"], m["disturbance_mode"],
                   tuple(k.shape[1] for k, _ in pol.hidden), actor_params_from_export(pol), stats,
-                  m.get("env_steps", -1), can_sample=pol.log_std_head is not None, seed=m.get("seed"))
+                  m.get("env_steps", -1), can_sample=pol.log_std_head is not None, seed=m.get("seed"),
+                  role=m.get("role", "protagonist"))
+
+
+def load_adversary(path: str) -> Policy:
+    """The adversary of `path`: an Adv-SAC run's own or an exported policy_adversary.npz; a UsageError for a
+    protagonist export or a run without an adversary."""
+    pol = load(path)
+    if pol.role == "adversary":
+        return pol
+    if pol.adversary is None:
+        what = "a protagonist export" if path.endswith(".npz") else f"a {pol.algo} run with no adversary"
+        raise UsageError(f"--adversary-from {path} is {what}; give an Adv-SAC run or its policy_adversary.npz")
+    return pol.adversary
 
 
 def load_all(path: str) -> list:
@@ -100,8 +114,8 @@ def load_all(path: str) -> list:
     policies = []
     for alpha, seed in zip(pop["alphas"], pop["seeds"]):
         d = os.path.join(path, "members", member_name(alpha, seed))
-        pro = load_exports(d, f"population member {d} has no policy export yet; let the run finish a chunk "
-                              f"(or --resume {path})")
+        pro = load_exports(d, f"population member {d} has no policy export; let the run finish a chunk, or "
+                              f"rebuild it from the checkpoint: python train.py --resume {path}")
         pro.seed = seed
         policies.append(pro)
     return policies

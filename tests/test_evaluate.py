@@ -89,6 +89,11 @@ def test_bad_input_one_line_errors(tiny_run, tmp_path, capsys):
         capsys, [os.path.join(tiny_run, "config.json")])
     assert "--alphas must be comma-separated numbers, got '0.5,,1'" in _error(capsys, [tiny_run, "--alphas", "0.5,,1"])
     assert "empty item in 'zero,,random'" in _error(capsys, [tiny_run, "--sources", "zero,,random"])
+    assert "is given twice" in _error(capsys, [tiny_run, os.path.join(tiny_run, "..", os.path.basename(tiny_run))])
+    assert "is given twice" in _error(capsys, [tiny_run, tiny_run])
+    # An adversary taken from a protagonist export is refused, not played as the adversary.
+    assert "is a protagonist export; give an Adv-SAC run" in _error(
+        capsys, [tiny_run, "--adversary-from", os.path.join(tiny_run, "policy_protagonist.npz")])
     # Output paths are checked before the first (long) evaluation, not when its tables are written.
     assert f"--out {tmp_path} is a directory; give a file" in _error(capsys, [tiny_run, "--out", str(tmp_path)])
     assert "pick another --out" in _error(capsys, [tiny_run, "--out", os.path.join(tiny_run, "config.json", "e.json")])
@@ -567,3 +572,30 @@ def test_valve_curves_over_seeds_average_the_distance_to_the_target(tmp_path):
     m = dclaw.task_metrics(np.zeros((6, 9)), np.zeros((6, 9)), valves, np.zeros(6, bool), math.pi, 0.1, xp=np)
     np.testing.assert_allclose(math.pi * (1 - m["points"]), [math.pi, math.pi - 1, 0.05, 0.05, 0.2, 0.5 * math.pi],
                                atol=1e-5)
+
+
+def test_tables_and_exports_are_written_whole_an_interrupted_write_keeps_the_previous(tmp_path, monkeypatch):
+    import numpy as np
+
+    from advjax import files
+    from advjax.policy import export_policy, load_policy
+
+    out = str(tmp_path / "t.json")
+    report_format.write_tables(out, [], [], [])
+    assert json.load(open(out)) == [] and not os.path.exists(out + ".tmp")
+    files.replace_file(out, '["the previous policy\'s tables"]')
+    params = {"params": {"MLP_0": {"Dense_0": {"kernel": np.ones((3, 4), np.float32), "bias": np.zeros(4, np.float32)}},
+                         "Dense_0": {"kernel": np.ones((4, 2), np.float32), "bias": np.zeros(2, np.float32)},
+                         "Dense_1": {"kernel": np.ones((4, 2), np.float32), "bias": np.zeros(2, np.float32)}}}
+    npz = str(tmp_path / "policy_protagonist.npz")
+    export_policy(npz, params, np.zeros(3), np.ones(3), {"seed": 1})
+
+    def interrupted(src, dst):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(files.os, "replace", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        report_format.write_tables(out, [], [], [])
+    with pytest.raises(KeyboardInterrupt):
+        export_policy(npz, params, np.zeros(3), np.ones(3), {"seed": 2})
+    assert json.load(open(out)) == ["the previous policy's tables"] and load_policy(npz).meta["seed"] == 1

@@ -408,6 +408,11 @@ def test_population_time_to_target_is_when_the_last_member_got_there():
     assert [m["time_to_target_s"] for m in summary["members"]] == [9.0, 5.0] and summary["time_to_target_s"] == 9.0
     assert summary["members"][0]["noise_success"] == 1.0
     assert train_cli.run_summary(rows[:2], [(0.6, 0), (0.6, 1)], 2, 50, 5.0, 8)["time_to_target_s"] is None
+    # A resume that checked member 1 only (or none): member 0 keeps the row the run's summary had.
+    again = train_cli.run_summary(rows[3:], [(0.6, 0), (0.6, 1)], 4, 100, 1.0, 8, previous=summary)
+    assert again["members"][0] == summary["members"][0] and again["time_to_target_s"] == 9.0
+    assert train_cli.run_summary([], [(0.6, 0), (0.6, 1)], 4, 100, 1.0, 8, previous=summary)["members"] == summary[
+        "members"]
 
 
 def test_the_best_recipe_variant_is_the_one_closest_to_the_bar(tmp_path):
@@ -1040,9 +1045,16 @@ def test_resume_records_the_extended_end_and_drops_rows_past_the_restored_checkp
     path = os.path.join(d, "metrics.jsonl")
     with open(path, "w") as f:  # a stop between rows 3-4 and their checkpoint: they are trained again
         f.writelines(json.dumps({"iteration": float(i), "member": m}) + "\n" for i in (1, 2, 3, 4) for m in (0, 1))
+    with open(path, "a") as f:
+        f.write('{"iteration": 5.0, "adv/act')  # a row torn by a kill or a full disk: dropped
     checkpoint.trim_metrics(path, 2)
     rows = [json.loads(line) for line in open(path)]
     assert [(r["iteration"], r["member"]) for r in rows] == [(1.0, 0), (1.0, 1), (2.0, 0), (2.0, 1)]
+    with open(path, "w") as f:  # an unreadable row before the last: named, nothing rewritten
+        f.write('{"iteration": 1.0}\nnot json\n{"iteration": 2.0}\n')
+    with pytest.raises(ValueError, match="metrics.jsonl line 2 is not a metrics row"):
+        checkpoint.trim_metrics(path, 1)
+    assert open(path).read().count("\n") == 3
 
 
 def test_a_finished_run_resumed_exits_0_and_changes_nothing(capsys, tmp_path):
@@ -1068,6 +1080,15 @@ def test_a_finished_run_resumed_exits_0_and_changes_nothing(capsys, tmp_path):
     assert "its checkpoint is at iteration 2, past --iterations 1" in _error(
         capsys, ["--resume", d, "--iterations", "1"], 2)
     assert [open(os.path.join(d, f)).read() for f in files] == before
+    # A lost export is rebuilt from the checkpoint by a plain resume; the summary keeps its target check.
+    summary = json.loads(before[0])
+    os.remove(os.path.join(d, "policy_protagonist.npz"))
+    rebuilt = subprocess.run([sys.executable, os.path.join(root, "train.py"), "--resume", d, "--quiet"],
+                             capture_output=True, text=True, cwd=root)
+    assert rebuilt.returncode == 0, rebuilt.stderr[-2000:]
+    assert load_policy(os.path.join(d, "policy_protagonist.npz")).meta["env_steps"] == summary["env_steps"]
+    assert json.load(open(os.path.join(d, "summary.json")))["members"] == summary["members"]
+    assert "undisturbed_success" in summary["members"][0]
 
 
 def test_process_age_counts_from_the_process_start_imports_included():
