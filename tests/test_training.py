@@ -1057,6 +1057,7 @@ def test_resume_records_the_extended_end_and_drops_rows_past_the_restored_checkp
     assert open(path).read().count("\n") == 3
 
 
+@pytest.mark.slow  # three train.py processes
 def test_a_finished_run_resumed_exits_0_and_changes_nothing(capsys, tmp_path):
     import subprocess
     import sys
