@@ -99,7 +99,7 @@ def shown_defaults() -> types.SimpleNamespace:
 
 def build_parser() -> argparse.ArgumentParser:
     p = cli.Parser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+                   formatter_class=argparse.RawDescriptionHelpFormatter)
     comments = cli.field_comments(EvalOptions)
     p.add_argument("runs", nargs="+", help=comments["runs"])
     names = [f.name for f in dataclasses.fields(EvalOptions)]

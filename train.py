@@ -78,7 +78,7 @@ def parse_args(argv):
 def make_parser() -> argparse.ArgumentParser:
     """train.py's flags: the TrainConfig, SACConfig and RunOptions fields' (advjax.cli) and a few more."""
     p = cli.Parser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+                   formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default=None,
                    help=f"one of {', '.join(PRESETS)} (default: gpu where JAX sees a GPU, else cpu)")
     p.add_argument("--resume", default=None, metavar="DIR",

@@ -26,6 +26,7 @@ from advjax import checkpoint, training
 from advjax.cli import UsageError
 from advjax.config import RunOptions, TrainConfig, budget
 from advjax.evaluation import device_name, evaluate_run_state, format_table, make_target_check, target_met
+from advjax.files import replace_file
 from advjax.host_format import final_line, format_check_line, format_line, format_population_line, seconds_or_never
 from advjax.population import make_population, member, member_keys, member_name
 from advjax.sharding import make_mesh, shard_train_state
@@ -435,8 +436,7 @@ def evaluate_after_training(env, trainer, ts, cfg, members, episodes, run_dir):
         if members:
             print(f"## {member_name(alpha, seed)}")
         print(format_table(res))
-    with open(os.path.join(run_dir, "eval.json"), "w") as f:
-        json.dump(results if members else results[0], f, indent=1)
+    replace_file(os.path.join(run_dir, "eval.json"), json.dumps(results if members else results[0], indent=1))
 
 
 def read_summary(run_dir: str) -> dict | None:
@@ -479,8 +479,7 @@ def run(cfg: TrainConfig, opts: RunOptions, log=print) -> dict:
     summary = run_summary(history, members or [(cfg.alpha, cfg.seed)], first(ts.iteration),
                           first(ts.env_steps), time.perf_counter() - t0, opts.target_episodes, previous)
     if jax.process_index() == 0:  # several hosts: process 0 writes, as for metrics
-        with open(os.path.join(opts.run_dir, "summary.json"), "w") as f:
-            json.dump(summary, f, indent=1)
+        replace_file(os.path.join(opts.run_dir, "summary.json"), json.dumps(summary, indent=1))  # whole, as exports
     if opts.eval_episodes:
         evaluate_after_training(env, trainer, ts, cfg, members, opts.eval_episodes, opts.run_dir)
     if members:
