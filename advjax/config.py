@@ -243,6 +243,8 @@ PRESETS = {
                   warmup_rollouts=3, buffer_capacity=1_000_000,
                   sac=dict(hidden=(256, 256), critic_hidden=(256, 256))),
     # The paper's env-step budget over 512 parallel envs with large batches (the default where JAX sees a GPU).
+    # The plain float32 update: with LayerNorm critics at batch 4,096 it is the fastest path (1.05x brax's
+    # update with LayerNorm, the fused bfloat16 one 0.59x; an H200, benchmarks/RESULTS.md).
     "gpu": dict(num_envs=512, iterations=48, iterations_per_chunk=8, updates_per_rollout=512,
                 buffer_capacity=1_000_000,
                 sac=dict(hidden=(256, 256), critic_hidden=(256, 256), batch_size=4096, layer_norm=True, tau=0.01)),
@@ -328,7 +330,9 @@ class RunOptions:
     save_buffer: bool = True  # keep the replay buffer in checkpoints (smaller without; resume is then not exact)
     max_chunks: int | None = None  # stop after this many chunks in this invocation (resume later with --resume)
     quiet: bool = False  # no per-chunk progress lines (the set-up lines and the final summary still print)
-    # Seconds: stop cleanly (checkpoint kept) after the first chunk that ends past this wall-clock; None: no limit.
+    # Seconds of wall-clock from the start (the process's, for train.py: compilation and warm-up count): no chunk
+    # starts that the longest one so far says would end past it; the run stops cleanly, checkpoint kept, and
+    # --resume continues it. None: no limit.
     time_limit: float | None = None
     devices: int | None = None  # spread envs, replay and batches over the first N devices (None: all of them)
     # A population: [(alpha, seed)] trained as one vmapped program (every TrainState leaf gets a leading member

@@ -233,18 +233,30 @@ def shapes_of(tree):
 _COMPILERS: list = []  # (thread, stop event) of every compile_in_background call of this process
 
 
-def compile_in_background(jobs) -> list:
-    """Compiles each (jitted function, example arguments) of `jobs`, one after another, on a daemon thread while
-    the caller goes on running others: on a 2-core CPU XLA's one-thread pool (advjax.cpu_pool) leaves a core
-    to compilation, on a GPU the host idles while the card steps. Returns one Future per job, resolving to
-    (compiled program, seconds its compilation took) or raising what failed. The arguments' shapes are taken
-    now, so the caller may donate them afterwards."""
+def compile_workers(n_jobs: int, platform: str | None = None, cores: int | None = None) -> int:
+    """Threads compile_in_background compiles on: one (the jobs one after another) where the programs run on the
+    CPU or the host has fewer than 8 cores, since there a compile takes the core XLA's one-thread pool leaves
+    free (advjax.cpu_pool); every job at once on an accelerator's host with 8 cores or more, where XLA's
+    compiles use several threads each and the host otherwise idles (on an H200 with 16 host cores the D'Claw
+    training chunk and the target check took 48 s each, one after the other)."""
+    platform = jax.default_backend() if platform is None else platform
+    cores = (os.cpu_count() or 1) if cores is None else cores
+    return 1 if platform == "cpu" or cores < 8 else max(1, n_jobs)
+
+
+def compile_in_background(jobs, workers: int | None = None) -> list:
+    """Compiles each (jitted function, example arguments) of `jobs` on daemon threads while the caller goes on
+    running others: `workers` threads (default compile_workers), each taking every workers-th job in order, so
+    with one thread they compile one after another. Returns one Future per job, resolving to (compiled
+    program, seconds its compilation took) or raising what failed. The arguments' shapes are taken now, so the
+    caller may donate them afterwards."""
     jobs = [(fn, shapes_of(args)) for fn, args in jobs]
     futures = [concurrent.futures.Future() for _ in jobs]
+    workers = compile_workers(len(jobs)) if workers is None else workers
     stop = threading.Event()
 
-    def work():
-        for (fn, args), future in zip(jobs, futures):
+    def work(mine):
+        for (fn, args), future in mine:
             if stop.is_set():  # stop_background_compiles: the run ended before this job was needed
                 future.cancel()
                 continue
@@ -254,9 +266,12 @@ def compile_in_background(jobs) -> list:
             except BaseException as e:  # handed to whoever waits for it
                 future.set_exception(e)
 
-    thread = threading.Thread(target=work, name="advjax-compile", daemon=True)  # daemon: Ctrl-C does not wait
-    thread.start()
-    _COMPILERS.append((thread, stop))
+    pairs = list(zip(jobs, futures))
+    for w in range(min(workers, len(pairs)) or 1):
+        thread = threading.Thread(target=work, args=(pairs[w::workers],), name=f"advjax-compile-{w}",
+                                  daemon=True)  # daemon: Ctrl-C does not wait
+        thread.start()
+        _COMPILERS.append((thread, stop))
     return futures
 
 
@@ -313,19 +328,47 @@ class _Loop:
         self.jsonl.flush()
 
 
-def run_chunks(loop: _Loop, ts, chunk, ckpts, watch, started: float):
-    """Trains chunk after chunk until the run's last iteration, opts.max_chunks, opts.time_limit (seconds
-    since `started`) or (with opts.stop_at_target) the target; checkpoints and exports after each. Returns the
-    last TrainState."""
+class TimeBudget:
+    """RunOptions.time_limit as a bound on the process's wall-clock: seconds since `clock_start` (a
+    time.perf_counter() value; train.py passes its process's start, so imports, compilation and the warm-up
+    count). A chunk starts only if the longest chunk so far (training, target check, checkpoint and exports)
+    would end within the limit; the first one only if the limit has not passed yet. limit None: no bound."""
+
+    def __init__(self, limit: float | None, clock_start: float, clock=time.perf_counter):
+        self.limit, self.clock_start, self.clock = limit, clock_start, clock
+        self.longest = 0.0
+
+    def elapsed(self) -> float:
+        return self.clock() - self.clock_start
+
+    def allows_next(self) -> bool:
+        return self.limit is None or self.elapsed() + self.longest <= self.limit
+
+    def record(self, seconds: float):
+        """One chunk's whole duration, from its start to its exports."""
+        self.longest = max(self.longest, seconds)
+
+    def stop_message(self, iteration: int, run_dir: str) -> str:
+        why = ("the next chunk would end past it" if self.elapsed() <= self.limit
+               else f"{self.elapsed():.0f} s have passed")
+        return (f"time limit of {self.limit:g} s from the start reached after iteration {iteration} ({why}); "
+                f"continue with --resume {run_dir}")
+
+
+def run_chunks(loop: _Loop, ts, chunk, ckpts, watch, clock_start: float):
+    """Trains chunk after chunk until the run's last iteration, opts.max_chunks, opts.time_limit (TimeBudget,
+    seconds since `clock_start`) or (with opts.stop_at_target) the target; checkpoints and exports after each.
+    Returns the last TrainState."""
     cfg, opts, log = loop.cfg, loop.opts, loop.log
     members, run_dir = opts.members, opts.run_dir
     n_members = len(members) if members else 1
+    budget_left = TimeBudget(opts.time_limit, clock_start)
     ran = 0
     for _ in range(first(ts.iteration) // cfg.iterations_per_chunk, cfg.iterations // cfg.iterations_per_chunk):
         if opts.max_chunks is not None and ran >= opts.max_chunks:
             break
-        if opts.time_limit is not None and time.perf_counter() - started > opts.time_limit:
-            log(f"time limit reached after iteration {first(ts.iteration)}; continue with --resume {run_dir}")
+        if not budget_left.allows_next():
+            log(budget_left.stop_message(first(ts.iteration), run_dir))
             break
         steps_before, t0 = first(ts.env_steps), time.perf_counter()
         ts, metrics = chunk(ts)
@@ -341,6 +384,7 @@ def run_chunks(loop: _Loop, ts, chunk, ckpts, watch, started: float):
         ckpts.save(first(ts.iteration), ts)
         if loop.primary:
             export_all(run_dir, ts, cfg, loop.env, members)
+        budget_left.record(time.perf_counter() - t0)
         ran += 1
         if opts.stop_at_target and watch.all_reached:
             log(f"target reached after iteration {first(ts.iteration)}; stopped (--stop-at-target)")
@@ -390,12 +434,11 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print):
             watch.compiled = None
     elif watch:
         watch.compiled = compiling[1]
-    started = time.perf_counter()  # the time limit counts from here
     writer = SummaryWriter(opts.run_dir) if primary else None
     metrics = os.path.join(opts.run_dir, "metrics.jsonl") if primary else os.devnull
     with open(metrics, "a" if opts.resume else "w") as jsonl:  # a fresh start drops rows of no checkpoint
         loop = _Loop(cfg, opts, env, log, primary, jsonl, writer)
-        ts = run_chunks(loop, ts, chunk, ckpts, watch, started)
+        ts = run_chunks(loop, ts, chunk, ckpts, watch, clock_start)
     if primary:
         writer.close()
         if exports_missing(opts.run_dir, members):  # no chunk ran (a finished run, a time limit): from the checkpoint

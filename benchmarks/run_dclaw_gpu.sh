@@ -121,12 +121,13 @@ if [ "$1" = sacgap ]; then  # POP: the populations' exports; the SAC protagonist
   timeout ${ROBEL_LIMIT:-300} python3 benchmarks/robel_table.py "$OUT/table1_pop_sac_gpu.json" --runs $P --adversary $ADV \
     --jobs ${JOBS:-12} --out "$OUT/robel_vs_mjx_sac_gpu.json" 2>&1 | log sacgap &
 fi
-if [ "$1" = recipe ] || [ "${2:-}" = recipe ]; then  # WAVES: variant lists split by "|", each wave's runs at once
+if [ "$1" = recipe ] || [ "${2:-}" = recipe ]; then  # WAVES: variant lists split by "|", PARALLEL runs at once (1:
+  # one after another; five at once on an H200 spent 127 s each compiling where one alone spent 48 s)
   IFS='|' read -ra waves <<< "${WAVES:-base lr1e-3 ln c51 interleaved|envs1024 envs8192 batch16k wide simultaneous}"
   i=0
   for wave in "${waves[@]}"; do
     i=$((i + 1))
-    python3 benchmarks/time_to_target.py --variants $wave --parallel ${PARALLEL:-5} --time-limit "$TRAIN_LIMIT" \
+    python3 benchmarks/time_to_target.py --variants $wave --parallel ${PARALLEL:-1} --time-limit "$TRAIN_LIMIT" \
       --kill-after ${KILL_AFTER:-90} --out "$OUT/recipe_wave$i" 2>&1 | log recipe
   done
 fi

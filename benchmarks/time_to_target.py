@@ -6,8 +6,10 @@
 Every variant is a list of train.py flags over COMMON (D'Claw, Adv-SAC at alpha 0.6, no replay buffer in
 checkpoints, the target check after every chunk); VARIANTS names them. A run's clock starts with its process
 (train.py's time to target counts from its start, compilation included; the persistent compilation cache is
-off unless --compile-cache, so every run compiles cold). With --parallel above 1 the processes share the device:
-their wall-clock times are then not a single run's, while env steps and updates to target are unaffected.
+off unless --compile-cache, so every run compiles cold). With --parallel above 1 the processes share the device
+and the host's cores: their wall-clock times are then not a single run's (on an H200 with 16 host cores, five
+D'Claw runs at once each took 127 s to compile the training chunk, one alone 48 s), while env steps and updates
+to target are unaffected. train.py's --time-limit bounds each process's wall-clock from its start.
 
 As each run ends, DIR/<variant>/ gets its summary.json, metrics.jsonl, config.json, policy exports (a population's
 under members/, so evaluate.py loads DIR/<variant> as the run) and DIR/<variant>.log, and DIR/summary.json
@@ -71,7 +73,7 @@ def parse_args(argv=None):
     p.add_argument("--parallel", type=int, default=1, help="runs at once on the device")
     p.add_argument("--time-limit", type=float, default=150.0, help="train.py --time-limit of every run (seconds)")
     p.add_argument("--kill-after", type=float, default=120.0,
-                   help="seconds past --time-limit after which a run's process is killed (compile, the last chunk)")
+                   help="seconds past --time-limit after which a run's process is killed (its summary and exports)")
     p.add_argument("--compile-cache", action="store_true", help="keep train.py's persistent compilation cache on")
     p.add_argument("--out", required=True, help="directory for the runs' files and the summary")
     p.add_argument("--runs-dir", default=os.path.join(tempfile.gettempdir(), "time_to_target_runs"),

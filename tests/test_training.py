@@ -5,6 +5,7 @@ import json
 import os
 import re
 import shutil
+import time
 
 import jax
 import jax.numpy as jnp
@@ -385,6 +386,57 @@ def test_programs_compile_in_the_background_for_the_shapes_of_arguments_donated_
         compiled(jnp.ones((3, 2)))
     assert host.shapes_of({"k": jax.random.key(0), "x": jnp.ones(2)})["x"] == jax.ShapeDtypeStruct(
         (2,), jnp.float32, sharding=jnp.ones(2).sharding)
+
+
+def test_compiles_run_side_by_side_on_an_accelerator_host_and_one_after_another_on_a_cpu():
+    import threading
+    assert host.compile_workers(2, "cpu", 64) == 1 and host.compile_workers(2, "gpu", 4) == 1
+    assert host.compile_workers(2, "gpu", 16) == 2 and host.compile_workers(3, "tpu", 8) == 3
+
+    class Job:  # a "jitted function" whose compile finishes only once the other job's compile has begun
+        def __init__(self, barrier, name):
+            self.barrier, self.name = barrier, name
+
+        def lower(self, *args):
+            return self
+
+        def compile(self):
+            self.barrier.wait()
+            return self.name
+
+    together = threading.Barrier(2, timeout=30)
+    futures = host.compile_in_background([(Job(together, "a"), ()), (Job(together, "b"), ())], workers=2)
+    assert [f.result(timeout=60)[0] for f in futures] == ["a", "b"]
+    alone = threading.Barrier(2, timeout=1)  # one thread: the first waits for a second that never starts
+    futures = host.compile_in_background([(Job(alone, "a"), ()), (Job(alone, "b"), ())], workers=1)
+    with pytest.raises(threading.BrokenBarrierError):
+        futures[0].result(timeout=60)
+
+
+def test_time_limit_counts_from_the_start_and_starts_no_chunk_that_would_end_past_it(tmp_path):
+    now = [100.0]
+    budget = host.TimeBudget(60.0, clock_start=90.0, clock=lambda: now[0])
+    assert budget.allows_next()  # 10 s gone: the first chunk starts
+    now[0] = 120.0
+    budget.record(20.0)  # it took 20 s; 30 s gone, 30 s left: another fits
+    assert budget.allows_next()
+    now[0] = 141.0  # 51 s gone: a chunk of 20 s would end at 71 s
+    assert not budget.allows_next()
+    assert "(the next chunk would end past it)" in budget.stop_message(4, "d")
+    now[0] = 151.0
+    assert "61 s have passed" in budget.stop_message(4, "d") and "--resume d" in budget.stop_message(4, "d")
+    assert host.TimeBudget(None, 0.0, clock=lambda: 1e9).allows_next()
+    # A run whose start (compilation included) is already past its limit runs no chunk, keeps its exports and
+    # says how to continue; the same run without the limit trains to its end.
+    lines = []
+    ts, hist, *_ = train_cli.train(point_config(), str(tmp_path / "late"), quiet=True, log=lines.append,
+                                   time_limit=5.0, clock_start=time.perf_counter() - 10.0)
+    assert int(ts.iteration) == 0 and hist == []
+    assert any("time limit of 5 s from the start reached after iteration 0" in ln for ln in lines)
+    assert os.path.isfile(tmp_path / "late" / "policy_protagonist.npz")
+    ts, hist, *_ = train_cli.train(point_config(), str(tmp_path / "late"), resume=True, quiet=True,
+                                   log=lambda *a: None, time_limit=1e6)
+    assert int(ts.iteration) == point_config().iterations and len(hist) == point_config().iterations
 
 
 @pytest.mark.slow
