@@ -15,17 +15,40 @@ import argparse
 import dataclasses
 import os
 import shutil
+import signal
 import sys
 import types
 
-from advjax import checkpoint, cli, compile_cache, cpu_pool, report_format, reports, runs
-from advjax.cli import UsageError
-from advjax.compile_cache import NO_CACHE_HELP
-from advjax.evaluation import TABLE_ALPHAS, aggregate_seeds, device_name
-from advjax.exploit import ExploitBudget
-from advjax.types import SOURCES, Source
-from envs import robel
-from envs.dclaw import PROFILES as DCLAW_PROFILES
+# Ctrl-C as it comes, recorded: one that lands in a garbage-collector callback (JAX registers one while it
+# loads) is printed as "Exception ignored" and otherwise lost, and the command would go on.
+INTERRUPTS = []
+
+
+def _interrupt(signum, frame):
+    INTERRUPTS.append(signum)
+    while frame is not None:  # in such a callback a raise is dropped (with a traceback): the checks below raise
+        if frame.f_code.co_name.endswith("gc_callback"):
+            return
+        frame = frame.f_back
+    raise KeyboardInterrupt
+
+
+if __name__ == "__main__" and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+    signal.signal(signal.SIGINT, _interrupt)
+try:  # Ctrl-C while the libraries load (seconds): one line and status 130, as later on
+    from advjax import checkpoint, cli, compile_cache, cpu_pool, report_format, reports, runs
+    from advjax.cli import UsageError
+    from advjax.compile_cache import NO_CACHE_HELP
+    from advjax.evaluation import TABLE_ALPHAS, aggregate_seeds, device_name
+    from advjax.exploit import ExploitBudget
+    from advjax.types import SOURCES, Source
+    from envs import robel
+    from envs.dclaw import PROFILES as DCLAW_PROFILES
+    if INTERRUPTS:  # one lost in a callback while the libraries loaded
+        raise KeyboardInterrupt
+except KeyboardInterrupt:
+    print("interrupted before the run started; nothing was written", file=sys.stderr)
+    raise SystemExit(130) from None
 
 VIDEO_FORMATS = ("gif", "mp4")
 SIM2SIM_MODELS = ("advjax", "robel")  # --sim2sim's choices; the bare flag means the first
@@ -315,7 +338,10 @@ def main(argv=None) -> int:
 
     def body():
         cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
-        run(options(args))
+        opts = options(args)
+        if INTERRUPTS:  # one lost in a callback since the libraries loaded
+            raise KeyboardInterrupt
+        run(opts)
 
     return cli.exit_status(body, "interrupted; with --out, the tables of the policies finished so far are written")
 

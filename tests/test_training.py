@@ -1194,3 +1194,26 @@ def test_a_damaged_checkpoint_is_one_line_on_stderr_of_both_tools(tmp_path):
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error: ") and "cannot be restored" in lines[0], lines[:5]
     assert open(os.path.join(d, "metrics.jsonl")).read() == metrics
+
+
+@pytest.mark.parametrize("script,delay", [("train.py", 0.9), ("train.py", 1.6), ("evaluate.py", 1.2)])
+def test_ctrl_c_while_the_libraries_load_is_one_line_and_status_130(tmp_path, script, delay):
+    import signal
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    # Python starts, then its imports (jax, MuJoCo, MJX) take seconds; the signal lands among them (early on
+    # often inside JAX's garbage-collector callback, which would swallow it), or, on a fast disk, after them,
+    # where the command's own handler says the same.
+    proc = subprocess.Popen([sys.executable, "-c", f"import time, runpy; time.sleep(0.3); "
+                             f"runpy.run_path({os.path.join(root, script)!r}, run_name='__main__')",
+                             "--out", str(tmp_path / "out")], cwd=root, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # not ignored
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("interrupted"), err[-2000:]
+    assert not os.path.exists(tmp_path / "out")
