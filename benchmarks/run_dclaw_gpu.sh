@@ -17,7 +17,8 @@
 #                                                    #  PICK_LIMIT=s adds DoubleArmPick Adv-SAC's time to 50 %)
 #   OUT=dir bash benchmarks/run_dclaw_gpu.sh seeds   # SEEDS-seed populations per method, PRESET (+EXTRA), equal budgets; Table I
 # Environment: ALGOS (default "adv-sac sac"), TRAIN_LIMIT seconds per run (default 140), EVAL=0 skips evaluation,
-# SEEDS (default 3), PICK_ITERATIONS (default: the preset's).
+# SEEDS (default 3), PICK_ITERATIONS (default: the preset's). On a lent device machine, run modes through
+# benchmarks/device_call.sh, which packs each mode's files into one archive (a call returns at most 8 files).
 set -u -o pipefail
 OUT=${OUT:-results_gpu}
 mkdir -p "$OUT"
