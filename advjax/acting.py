@@ -119,28 +119,32 @@ def make_acting(env, cfg: TrainConfig, episodes: int, pro_act=None, adv_act=None
         one = env.reset if env_params is None else (lambda k: env.reset(k, env_params))
         return batch_split(jax.vmap(one)(jax.random.split(key, B)))
 
-    def act(s, k, pro_params, adv_params, obs_stats, alpha, source, deterministic, random_protagonist, adv_det):
-        """The env action of one step of the batch: (a_pro, a_adv, executed)."""
+    def act(s, k, pro_params, adv_params, obs_stats, alpha, source, deterministic, random_protagonist, adv_det,
+            use_adversary=None):
+        """The env action of one step of the batch: (a_pro, a_adv, executed). `use_adversary` (a traced bool or
+        None): where True, the learned adversary's action replaces `source`'s."""
         k_pro, k_adv = jax.random.split(k)
         if random_protagonist:
             a_pro = jax.random.uniform(k_pro, (B, size.pro_action), minval=-1.0, maxval=1.0)
         else:
             a_pro = pro_act(pro_params, agent_input(cfg, s.obs, obs_stats, Role.PRO), k_pro, deterministic)
         learned = None
-        if source == Source.ADVERSARY:
+        if source == Source.ADVERSARY or use_adversary is not None:
             learned = adv_act(adv_params, agent_input(cfg, adv_view(s), obs_stats, Role.ADV), k_adv, adv_det)
         a_adv = disturbance.adversary_action(source, learned, (B, size.adv_action), k_adv)
+        if use_adversary is not None:
+            a_adv = jnp.where(use_adversary, learned, a_adv)
         return a_pro, a_adv, disturbance.combine(cfg.disturbance_mode, a_pro, a_adv, alpha)
 
     def steps(states, step_keys, pro_params, adv_params, obs_stats, alpha, source: str,
               deterministic: bool = False, random_protagonist: bool = False, adversary_deterministic=None,
-              capture=None):
+              capture=None, use_adversary=None):
         """len(step_keys) steps of the whole batch from `states`: (the states after them, their Rollout)."""
         adv_det = deterministic if adversary_deterministic is None else adversary_deterministic
 
         def body(s, k):
             a_pro, a_adv, executed = act(s, k, pro_params, adv_params, obs_stats, alpha, source, deterministic,
-                                         random_protagonist, adv_det)
+                                         random_protagonist, adv_det, use_adversary)
             s = batch_split(jax.vmap(env.step)(s, executed))
             extra = (s.achieved_goal, s.desired_goal) if goal_task else (None, None)
             extra += (adv_view(s),) if size.own_adv_obs else (None,)
@@ -160,16 +164,18 @@ def make_acting(env, cfg: TrainConfig, episodes: int, pro_act=None, adv_act=None
 
     def rollout(pro_params, adv_params, obs_stats, alpha, key, source: str, deterministic: bool = False,
                 random_protagonist: bool = False, env_params=None, adversary_deterministic=None,
-                capture=None) -> Rollout:
+                capture=None, use_adversary=None) -> Rollout:
         """`episodes` episodes from a synchronous reset; `source` and the flags are static.
 
         `adversary_deterministic` defaults to `deterministic`. `capture` (static, e.g. for videos) is a function
         of one env State returning a pytree; when given, `Rollout.captured` stacks it for the reset state and
-        after every step, [T + 1, B, ...].
+        after every step, [T + 1, B, ...]. `use_adversary` (traced, e.g. vmapped over conditions): where True
+        the learned adversary acts instead of `source`, so one program rolls out both.
         """
         k_reset, k_steps = jax.random.split(key)
         _, r = steps(reset(k_reset, env_params), jax.random.split(k_steps, T), pro_params, adv_params, obs_stats,
-                     alpha, source, deterministic, random_protagonist, adversary_deterministic, capture)
+                     alpha, source, deterministic, random_protagonist, adversary_deterministic, capture,
+                     use_adversary)
         return r
 
     return Acting(reset=reset, steps=steps, rollout=rollout)

@@ -90,21 +90,24 @@ UNDISTURBED_ALPHA = 0.05  # noise this small reads as undisturbed (alpha 0 with 
 def make_target_check(env, cfg, episodes: int, population: bool = False):
     """(pro_params, adv_params, obs_stats) -> success_once rates of the protagonist, one fixed key, as a dict:
     "undisturbed" (uniform noise at UNDISTURBED_ALPHA), "noise" (uniform noise at cfg.target_alpha) and, for
-    Adv-SAC, "adversary" (the run's own adversary at cfg.target_alpha). One jitted call; with `population`,
-    vmapped over a leading member axis of the parameters (each rate then [members])."""
-    evaluator = make_evaluator(env, cfg, episodes)
+    Adv-SAC, "adversary" (the run's own adversary, sampling, at cfg.target_alpha): the episodes of
+    make_evaluator's, the conditions vmapped in one rollout, so one env step compiles. One jitted call; with
+    `population`, vmapped over a leading member axis of the parameters (each rate then [members])."""
+    rollout = make_acting(env, cfg, episodes).rollout
     key = jax.random.key(0)
-    noise_alphas = jnp.asarray([UNDISTURBED_ALPHA, cfg.target_alpha], jnp.float32)
+    names = ["undisturbed", "noise"] + (["adversary"] if cfg.algo == "adv-sac" else [])
+    alphas = jnp.asarray([UNDISTURBED_ALPHA, cfg.target_alpha, cfg.target_alpha][:len(names)], jnp.float32)
+    learned = jnp.asarray([False, False, True][:len(names)])
 
     def check(pro_params, adv_params, obs_stats):
-        def rates(alphas, source):
-            return evaluator(pro_params, adv_params, obs_stats, alphas, key, source)["success_once"].mean(axis=-1)
+        def rate(alpha, use_adversary):
+            r = rollout(pro_params, adv_params, obs_stats, alpha, key, "random", deterministic=True,
+                        adversary_deterministic=False,
+                        use_adversary=use_adversary if cfg.algo == "adv-sac" else None)
+            return episode_summary(r)["success_once"].mean()
 
-        noise = rates(noise_alphas, "random")
-        out = {"undisturbed": noise[0], "noise": noise[1]}
-        if cfg.algo == "adv-sac":
-            out["adversary"] = rates(noise_alphas[1:], "adversary")[0]
-        return out
+        rates = jax.vmap(rate)(alphas, learned)
+        return {name: rates[i] for i, name in enumerate(names)}
 
     return jax.jit(jax.vmap(check) if population else check)
 

@@ -1,0 +1,94 @@
+"""Compile and run time of train.py's target check (advjax.evaluation.make_target_check) for a task and preset.
+
+    python benchmarks/check_compile.py --task DClawTurnFixed --preset cpu --episodes 16 --out check.json
+
+The check runs the protagonist of a freshly initialised run under uniform noise at 0.05 and at the target
+alpha and, for Adv-SAC, against the run's adversary; this times its compilation (lower and compile, no
+persistent cache) and the best of `--repeats` calls, and records the rates, so two versions of the check can be
+compared on one machine (their rates must agree: the same episodes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+
+sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
+from advjax import cpu_pool  # noqa: E402
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", default="DClawTurnFixed")
+    p.add_argument("--preset", default="cpu", help="the run's preset (networks, target alpha)")
+    p.add_argument("--algo", default="adv-sac", choices=("adv-sac", "sac"))
+    p.add_argument("--episodes", type=int, default=16, help="episodes per condition (train.py --target-episodes)")
+    p.add_argument("--repeats", type=int, default=3, help="timed calls after the compile")
+    p.add_argument("--policies", metavar="DIR", help="a run directory or its exports (e.g. under results/): check "
+                   "its trained protagonist and adversary instead of a fresh run's")
+    p.add_argument("--batch-probe", action="store_true",
+                   help="also evaluate.py's adversary cell at the target alpha with 1, 2 and 3 alphas vmapped beside "
+                        "each other (the same episodes; rounding depends on the batch)")
+    p.add_argument("--out", help="JSON file for the result")
+    args = p.parse_args(argv)
+    cpu_pool.configure()
+    import dataclasses
+
+    import jax
+
+    import envs
+    from advjax.config import preset_config
+    from advjax.evaluation import device_name, make_target_check
+    from advjax.training import make_trainer
+
+    cfg = dataclasses.replace(preset_config(args.preset, args.task), algo=args.algo)
+    if args.policies:
+        from advjax import runs
+
+        pro = runs.load_all(args.policies)[0]
+        stats = runs.pair_stats(pro, pro.adversary)
+        cfg = dataclasses.replace(runs.evaluation_config(pro, pro.adversary, stats), target_alpha=cfg.target_alpha)
+        call = (pro.actor_params, pro.adversary.actor_params, stats)
+    env = envs.make_run_env(cfg.task, cfg.physics)
+    if not args.policies:
+        ts = make_trainer(env, cfg).init(jax.random.key(0))
+        call = (ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats)
+    check = make_target_check(env, cfg, args.episodes)
+    t0 = time.perf_counter()
+    compiled = check.lower(*call).compile()
+    compile_s = time.perf_counter() - t0
+    seconds = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        rates = jax.device_get(compiled(*call))
+        seconds.append(time.perf_counter() - t0)
+    probe = {}
+    if args.batch_probe:
+        import jax.numpy as jnp
+
+        from advjax.evaluation import UNDISTURBED_ALPHA, make_evaluator
+
+        evaluator, a = make_evaluator(env, cfg, args.episodes), cfg.target_alpha
+        for alphas in ([a], [UNDISTURBED_ALPHA, a], [UNDISTURBED_ALPHA, a, a]):
+            r = evaluator(*call, jnp.asarray(alphas, jnp.float32), jax.random.key(0), "adversary")
+            probe[str(alphas)] = float(jax.device_get(r["success_once"])[alphas.index(a)].mean())
+        print(f"evaluate.py's adversary cell at alpha {a} beside other alphas: {probe}")
+    res = {"benchmark": "check_compile", "device": device_name(), "host": platform.node(), "jax": jax.__version__,
+           "task": cfg.task, "preset": args.preset, "algo": cfg.algo, "policies": args.policies,
+           "episodes": args.episodes,
+           "compile_s": compile_s, "run_s_best": min(seconds), "rates": {k: float(v) for k, v in rates.items()},
+           "adversary_cell_by_batch": probe}
+    print(f"{cfg.task} {cfg.algo} {args.policies or args.preset}, {args.episodes} episodes per condition on "
+          f"{res['device']}: "
+          f"compile {compile_s:.1f} s, run {min(seconds):.2f} s (best of {args.repeats}), rates {res['rates']}")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(res, f, indent=1)
+    return res
+
+
+if __name__ == "__main__":
+    main()
