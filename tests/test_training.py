@@ -1206,11 +1206,12 @@ def test_ctrl_c_while_the_libraries_load_is_one_line_and_status_130(tmp_path, sc
     # Python starts, then its imports (jax, MuJoCo, MJX) take seconds; the signal lands among them (early on
     # often inside JAX's garbage-collector callback, which would swallow it), or, on a fast disk, after them,
     # where the command's own handler says the same.
-    proc = subprocess.Popen([sys.executable, "-c", f"import time, runpy; time.sleep(0.3); "
+    # (Python's own Ctrl-C handler first: a runner that ignores SIGINT passes that on to its children.)
+    proc = subprocess.Popen([sys.executable, "-c", "import runpy, signal, time; "
+                             "signal.signal(signal.SIGINT, signal.default_int_handler); time.sleep(0.3); "
                              f"runpy.run_path({os.path.join(root, script)!r}, run_name='__main__')",
                              "--out", str(tmp_path / "out")], cwd=root, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # not ignored
+                            stderr=subprocess.PIPE, text=True)
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
