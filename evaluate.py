@@ -15,26 +15,13 @@ import argparse
 import dataclasses
 import os
 import shutil
-import signal
 import sys
 import types
 
-# Ctrl-C as it comes, recorded: one that lands in a garbage-collector callback (JAX registers one while it
-# loads) is printed as "Exception ignored" and otherwise lost, and the command would go on.
-INTERRUPTS = []
+from advjax import interrupts  # nothing heavy: installed before the libraries below load
 
-
-def _interrupt(signum, frame):
-    INTERRUPTS.append(signum)
-    while frame is not None:  # in such a callback a raise is dropped (with a traceback): the checks below raise
-        if frame.f_code.co_name.endswith("gc_callback"):
-            return
-        frame = frame.f_back
-    raise KeyboardInterrupt
-
-
-if __name__ == "__main__" and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-    signal.signal(signal.SIGINT, _interrupt)
+if __name__ == "__main__":
+    interrupts.install()
 try:  # Ctrl-C while the libraries load (seconds): one line and status 130, as later on
     from advjax import checkpoint, cli, compile_cache, cpu_pool, report_format, reports, runs
     from advjax.cli import UsageError
@@ -44,8 +31,7 @@ try:  # Ctrl-C while the libraries load (seconds): one line and status 130, as l
     from advjax.types import SOURCES, Source
     from envs import robel
     from envs.dclaw import PROFILES as DCLAW_PROFILES
-    if INTERRUPTS:  # one lost in a callback while the libraries loaded
-        raise KeyboardInterrupt
+    interrupts.raise_pending()  # one lost in a callback while the libraries loaded
 except KeyboardInterrupt:
     print("interrupted before the run started; nothing was written", file=sys.stderr)
     raise SystemExit(130) from None
@@ -339,8 +325,7 @@ def main(argv=None) -> int:
     def body():
         cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
         opts = options(args)
-        if INTERRUPTS:  # one lost in a callback since the libraries loaded
-            raise KeyboardInterrupt
+        interrupts.raise_pending()  # one lost in a callback since the libraries loaded
         run(opts)
 
     return cli.exit_status(body, "interrupted; with --out, the tables of the policies finished so far are written")

@@ -33,26 +33,13 @@ import argparse
 import dataclasses
 import math
 import os
-import signal
 import sys
 import time
 
-# Ctrl-C as it comes, recorded: one that lands in a garbage-collector callback (JAX registers one while it
-# loads) is printed as "Exception ignored" and otherwise lost, and the command would go on.
-INTERRUPTS = []
+from advjax import interrupts  # nothing heavy: installed before the libraries below load
 
-
-def _interrupt(signum, frame):
-    INTERRUPTS.append(signum)
-    while frame is not None:  # in such a callback a raise is dropped (with a traceback): the checks below raise
-        if frame.f_code.co_name.endswith("gc_callback"):
-            return
-        frame = frame.f_back
-    raise KeyboardInterrupt
-
-
-if __name__ == "__main__" and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-    signal.signal(signal.SIGINT, _interrupt)
+if __name__ == "__main__":
+    interrupts.install()
 try:  # Ctrl-C while the libraries load (seconds): one line and status 130, as later on
     import jax
 
@@ -66,8 +53,7 @@ try:  # Ctrl-C while the libraries load (seconds): one line and status 130, as l
     from advjax.host_format import seconds_or_never  # noqa: F401
     from advjax.population import member_name
     from advjax.types import Algo, Mode
-    if INTERRUPTS:  # one lost in a callback while the libraries loaded
-        raise KeyboardInterrupt
+    interrupts.raise_pending()  # one lost in a callback while the libraries loaded
 except KeyboardInterrupt:
     print("interrupted before the run started; nothing was written", file=sys.stderr)
     raise SystemExit(130) from None
@@ -334,8 +320,7 @@ def main(argv=None):
             jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
         cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
         cfg, opts = run_setup(args, started)
-        if INTERRUPTS:  # one lost in a callback since the libraries loaded
-            raise KeyboardInterrupt
+        interrupts.raise_pending()  # one lost in a callback since the libraries loaded
         where = opts.run_dir
         if (done := already_trained(cfg, opts)) is not None:
             print(done)

@@ -1,9 +1,5 @@
-"""Adversarial SAC in JAX."""
+"""Adversarial SAC in JAX.
 
-import contextlib as _contextlib
-import io as _io
-
-# mujoco.mjx prints "Failed to import warp" on import when its optional Warp backend is not installed; the JAX
-# backend needs nothing of it (train.py refuses --impl warp with its own one-line error).
-with _contextlib.redirect_stdout(_io.StringIO()):
-    from mujoco import mjx as _mjx  # noqa: F401
+The package's modules load MJX only through `envs` (whose import keeps MJX's "Failed to import warp" notice
+quiet), so that `advjax.interrupts` loads before JAX does.
+"""

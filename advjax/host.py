@@ -22,7 +22,7 @@ from jax.experimental import multihost_utils
 from tensorboardX import SummaryWriter
 
 import envs
-from advjax import checkpoint, training
+from advjax import checkpoint, interrupts, training
 from advjax.cli import UsageError
 from advjax.config import RunOptions, TrainConfig, budget
 from advjax.evaluation import device_name, evaluate_run_state, format_table, make_target_check, target_met
@@ -384,6 +384,7 @@ def run_chunks(loop: _Loop, ts, chunk, ckpts, watch, clock_start: float):
         ckpts.save(first(ts.iteration), ts)
         if loop.primary:
             export_all(run_dir, ts, cfg, loop.env, members)
+        interrupts.raise_pending()  # a Ctrl-C lost in a callback during the chunk: the checkpoint above is kept
         budget_left.record(time.perf_counter() - t0)
         ran += 1
         if opts.stop_at_target and watch.all_reached:

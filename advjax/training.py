@@ -4,8 +4,9 @@ The paper's Algorithm 1: each iteration runs M episodes in which only the protag
 acts, frozen), then N episodes in which only the adversary learns (the protagonist frozen). Here an episode
 batch is `num_envs` episodes stepped together (all envs reset together with fresh keys, then
 `episode_length` steps), a phase is a `lax.scan` over such rollouts each followed by gradient updates, and a
-chunk of training is a `lax.scan` over iterations. The host calls `train_chunk` repeatedly and logs,
-evaluates and checkpoints between calls.
+chunk of training is a `lax.scan` over iterations. The two phases of an iteration run as one scan whose scanned
+flag picks the learning agent (a conditional), so the physics compiles once per chunk, not once per phase.
+The host calls `train_chunk` repeatedly and logs, evaluates and checkpoints between calls.
 
 Adversary objectives (`adversary_objective`):
   * "consistent" (default): the adversary is a standard SAC agent on r_adv = -r. Its critic learns its own
@@ -154,9 +155,13 @@ def learn(p: Parts, ts: TrainState, learner: Role, key: jax.Array, n_updates: in
     return (ts.replace(pro=agent) if learner == Role.PRO else ts.replace(adv=agent)), metrics
 
 
-def learn_step(p: Parts, ts: TrainState, learner: Role, key: jax.Array, n_updates: int):
+def learn_step(p: Parts, ts: TrainState, learner, key: jax.Array, n_updates: int):
     """n_updates of `learner` (Role.BOTH: the protagonist, then the adversary): (ts, losses of each agent that
-    learned, by role)."""
+    learned, by role). `learner` may also be a traced bool, true for the adversary: both agents' updates are
+    then one conditional chosen at run time, with the idle agent's losses zero, so that one program (and one
+    copy of the physics before it) serves both phases of Algorithm 1."""
+    if not isinstance(learner, Role):
+        return learn_either(p, ts, learner, key, n_updates)
     if learner != Role.BOTH:
         ts, losses = learn(p, ts, learner, key, n_updates)
         return ts, {learner: losses}
@@ -166,7 +171,22 @@ def learn_step(p: Parts, ts: TrainState, learner: Role, key: jax.Array, n_update
     return ts, {Role.PRO: pro_losses, Role.ADV: adv_losses}
 
 
-def interleaved(p: Parts, ts: TrainState, learner: Role, k_roll: jax.Array, k_learn: jax.Array):
+def learn_either(p: Parts, ts: TrainState, is_adv: jax.Array, key: jax.Array, n_updates: int):
+    """learn() of the adversary where `is_adv`, else of the protagonist: (ts, {Role.PRO: .., Role.ADV: ..}), the
+    losses of the agent that did not learn zero."""
+    shapes = {r: jax.eval_shape(lambda r=r: learn(p, ts, r, key, n_updates)[1]) for r in (Role.PRO, Role.ADV)}
+
+    def branch(learner: Role):
+        def run():
+            ts_out, losses = learn(p, ts, learner, key, n_updates)
+            idle = Role.ADV if learner == Role.PRO else Role.PRO
+            return ts_out, {learner: losses, idle: jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes[idle])}
+        return run
+
+    return jax.lax.cond(is_adv, branch(Role.ADV), branch(Role.PRO))
+
+
+def interleaved(p: Parts, ts: TrainState, learner, k_roll: jax.Array, k_learn: jax.Array):
     """One rollout in bursts of update_every steps, each stored and followed by its share of the updates;
     the same env keys as a whole rollout. (ts, the whole Rollout, losses averaged over the bursts)."""
     cfg, T = p.cfg, p.env.episode_length
@@ -188,8 +208,10 @@ def interleaved(p: Parts, ts: TrainState, learner: Role, k_roll: jax.Array, k_le
     return ts, jax.tree.map(lambda x: x.reshape(T, *x.shape[2:]), r), {w: mean_metrics(m) for w, m in losses.items()}
 
 
-def rollout_and_learn(p: Parts, ts: TrainState, learner: Role):
-    """One rollout of the training disturbance, stored, and the learning agent(s)' updates: (ts, metrics)."""
+def rollout_and_learn(p: Parts, ts: TrainState, learner):
+    """One rollout of the training disturbance, stored, and the learning agent(s)' updates: (ts, metrics).
+    `learner` a traced bool (learn_step's, true for the adversary): metrics {"rollout": the rollout's summary,
+    Role.PRO: .., Role.ADV: ..} with the idle agent's losses zero."""
     cfg = p.cfg
     key, k_roll, k_learn = jax.random.split(ts.key, 3)
     ts = ts.replace(key=key)
@@ -201,6 +223,10 @@ def rollout_and_learn(p: Parts, ts: TrainState, learner: Role):
         ts, losses = learn_step(p, store(p, ts, r), learner, k_learn, cfg.updates_per_rollout)
     steps = r.reward.shape[0] * r.reward.shape[1]
     summary = jax.tree.map(jnp.mean, episode_summary(r))
+    if not isinstance(learner, Role):
+        ts = ts.replace(pro_env_steps=ts.pro_env_steps + jnp.where(learner, 0, steps),
+                        adv_env_steps=ts.adv_env_steps + jnp.where(learner, steps, 0))
+        return ts, {"rollout": summary, **losses}
     if learner == Role.BOTH:  # simultaneous schedule: both agents' counters count the rollout
         ts = ts.replace(pro_env_steps=ts.pro_env_steps + steps, adv_env_steps=ts.adv_env_steps + steps)
         return ts, {f"{who}/{k}": v for who in (Role.PRO, Role.ADV) for k, v in {**summary, **losses[who]}.items()}
@@ -216,6 +242,17 @@ def phase(p: Parts, ts: TrainState, learner: Role, n_rollouts: int):
     return ts, mean_metrics(m)
 
 
+def both_phases(p: Parts, ts: TrainState):
+    """Algorithm 1's protagonist phase then its adversary phase as one scan over their pro_rollouts +
+    adv_rollouts rollouts, the learner a scanned flag: the rollout and the replay compile once, not once per
+    phase. (ts, {Role.PRO: the protagonist phase's metrics, Role.ADV: the adversary phase's}), each the mean
+    over its own rollouts, as two phase() calls give."""
+    n_pro, n_adv = p.cfg.pro_rollouts, p.cfg.adv_rollouts
+    ts, m = jax.lax.scan(lambda s, is_adv: rollout_and_learn(p, s, is_adv), ts, jnp.arange(n_pro + n_adv) >= n_pro)
+    rows = {Role.PRO: slice(0, n_pro), Role.ADV: slice(n_pro, n_pro + n_adv)}
+    return ts, {who: mean_metrics(jax.tree.map(lambda x: x[rows[who]], {**m["rollout"], **m[who]})) for who in rows}
+
+
 def prefixed(who: Role, metrics: dict) -> dict:
     return {f"{who}/{k}": v for k, v in metrics.items()}
 
@@ -229,12 +266,16 @@ def iteration(p: Parts, ts: TrainState, _=None):
             ts, m = phase(p, ts, Role.BOTH if cfg.learns_adversary else Role.PRO, cfg.pro_rollouts)
             metrics.update(m if cfg.learns_adversary else prefixed(Role.PRO, m))
     else:
-        if cfg.pro_rollouts:
-            ts, m = phase(p, ts, Role.PRO, cfg.pro_rollouts)
-            metrics.update(prefixed(Role.PRO, m))
-        if cfg.learns_adversary:
-            ts, m = phase(p, ts, Role.ADV, cfg.adv_rollouts)
-            metrics.update(prefixed(Role.ADV, m))
+        if cfg.pro_rollouts and cfg.learns_adversary and cfg.adv_rollouts:
+            ts, m = both_phases(p, ts)
+            metrics.update({**prefixed(Role.PRO, m[Role.PRO]), **prefixed(Role.ADV, m[Role.ADV])})
+        else:
+            if cfg.pro_rollouts:
+                ts, m = phase(p, ts, Role.PRO, cfg.pro_rollouts)
+                metrics.update(prefixed(Role.PRO, m))
+            if cfg.learns_adversary:
+                ts, m = phase(p, ts, Role.ADV, cfg.adv_rollouts)
+                metrics.update(prefixed(Role.ADV, m))
     ts = ts.replace(iteration=ts.iteration + 1)
     metrics.update(iteration=ts.iteration, env_steps=ts.env_steps)
     return ts, metrics

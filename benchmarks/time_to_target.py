@@ -56,6 +56,16 @@ VARIANTS = {
     # FastSAC's proportions: 2048 envs, 256 updates of batch 16,384 per 40-step rollout (~50 replays per step)
     "upr256-b16k": ["--preset", "rapid", "--updates-per-rollout", "256", "--batch-size", "16384"],
     "envs4096-upr1k": ["--preset", "rapid", "--num-envs", "4096", "--updates-per-rollout", "1024"],
+    # The cpu preset's recipe (16 envs, one update of batch 128 per env step, 64 x 64 nets with LayerNorm critics,
+    # learning rates 1e-3) for 40 iterations: on 2 CPU cores it reached the bar at iteration 40, 76,800
+    # protagonist updates (benchmarks/RESULTS.md, trial B). Checked every 2 iterations.
+    "cpu-recipe": ["--preset", "cpu", "--iterations", "40", "--iterations-per-chunk", "2"],
+    # The same nets and rates in fewer, wider rollouts: 64 envs (2,560 env steps and 2,560 updates of batch 512
+    # per rollout), or 256 envs at a quarter of an update per env step with batch 1,024.
+    "small64": ["--preset", "cpu", "--num-envs", "64", "--updates-per-rollout", "2560", "--batch-size", "512",
+                "--iterations", "20", "--iterations-per-chunk", "1"],
+    "small256": ["--preset", "cpu", "--num-envs", "256", "--updates-per-rollout", "2560", "--batch-size", "1024",
+                 "--buffer-capacity", "1000000", "--iterations", "20", "--iterations-per-chunk", "1"],
     # DoubleArmPick's gpu preset (its bar: 50 % against the co-trained second robot, TASK_DEFAULTS), checked
     # every 4 iterations (204,800 env steps); COMMON's --alpha does not act in its external mode.
     "pick": ["--task", "DoubleArmPick", "--preset", "gpu", "--iterations-per-chunk", "4"],

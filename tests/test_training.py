@@ -142,6 +142,37 @@ def test_interleaved_updates_keep_the_rollout_and_act_on_updates_within_the_epis
         make_trainer(env, point_config(update_every=5, n_step=2))
 
 
+def test_both_phases_run_as_one_scan_with_one_copy_of_the_physics_and_the_same_numbers():
+    from advjax import training
+    from advjax.types import Role
+    from benchmarks.check_compile import rollout_scans
+
+    env = envs.make("PointReach")  # 10 steps per episode; 16 updates per rollout
+    for kw in (dict(), dict(update_every=5)):
+        cfg = point_config(pro_rollouts=2, adv_rollouts=1, iterations=1, iterations_per_chunk=1, **kw)
+        tr = make_trainer(env, cfg)
+        p = tr.train_chunk.args[0]
+        ts = jax.jit(tr.warmup)(jax.jit(tr.init)(jax.random.key(0)))
+
+        def two_scans(ts):  # the phases as two scans, one copy of the rollout each
+            ts, m_pro = training.phase(p, ts, Role.PRO, cfg.pro_rollouts)
+            ts, m_adv = training.phase(p, ts, Role.ADV, cfg.adv_rollouts)
+            return ts, {Role.PRO: m_pro, Role.ADV: m_adv}
+
+        (ref, m_ref), (one, m_one) = (jax.jit(f)(ts) for f in
+                                      (two_scans, lambda s: training.both_phases(p, s)))
+        ref, one = (t.replace(key=jax.random.key_data(t.key)) for t in (ref, one))
+        assert leaves_equal(ref, one)
+        assert int(one.pro_env_steps) == 2 * 160 and int(one.adv_env_steps) == 160
+        for who in (Role.PRO, Role.ADV):
+            assert sorted(m_ref[who]) == sorted(m_one[who])
+            for k in m_ref[who]:
+                np.testing.assert_array_equal(m_one[who][k], m_ref[who][k], err_msg=f"{who}/{k}")
+        steps = cfg.update_every or 10  # the rollout, or each burst of it
+        assert rollout_scans(jax.make_jaxpr(two_scans)(ts).jaxpr, steps) == 2
+        assert rollout_scans(jax.make_jaxpr(tr.train_chunk)(ts).jaxpr, steps) == 1
+
+
 # ---- determinism and resume ------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_same_seed_same_metrics_and_resume_equals_uninterrupted(tmp_path):
@@ -953,6 +984,40 @@ def test_ctrl_c_says_whether_a_checkpoint_was_kept_and_how_to_continue(tmp_path,
     monkeypatch.setattr(train_cli, "run_setup", setup_interrupted)  # before the run directory is known
     assert train_cli.main(argv) == 130
     assert "before the run started" in capsys.readouterr().err
+
+
+def test_a_ctrl_c_lost_in_a_gc_callback_is_raised_after_the_chunk_with_its_checkpoint_kept(tmp_path, monkeypatch,
+                                                                                          capsys):
+    import inspect
+    import signal
+
+    from advjax import interrupts
+
+    monkeypatch.setattr(interrupts, "PENDING", [])
+
+    def jax_gc_callback():  # where JAX's collector callback would be: the handler records and returns
+        interrupts._handler(signal.SIGINT, inspect.currentframe())
+
+    jax_gc_callback()
+    assert interrupts.PENDING == [signal.SIGINT]
+    with pytest.raises(KeyboardInterrupt):
+        interrupts.raise_pending()
+    interrupts.raise_pending()  # raised once
+    with pytest.raises(KeyboardInterrupt):  # anywhere else it raises at once, and nothing is left pending
+        interrupts._handler(signal.SIGINT, inspect.currentframe())
+    assert interrupts.PENDING == []
+
+    # Lost during the first of two chunks: that chunk's checkpoint is written, then the run stops with the line.
+    monkeypatch.setattr(interrupts, "PENDING", [])
+    finite = host.check_finite
+    monkeypatch.setattr(host, "check_finite", lambda *a: (finite(*a), jax_gc_callback()))
+    run_dir = str(tmp_path / "run")
+    argv = ["--task", "PointReach", "--preset", "tiny", "--iterations", "4", "--iterations-per-chunk", "2",
+            "--target-episodes", "0", "--out", run_dir, "--quiet", "--no-compile-cache"]
+    assert train_cli.main(argv) == 130
+    assert capsys.readouterr().err.strip().endswith(f"interrupted; {run_dir} keeps its checkpoint of iteration 2 "
+                                                    f"(continue with --resume {run_dir})")
+    assert checkpoint.latest_saved_step(run_dir) == 2
 
 
 def test_field_comments_and_flag_types_of_any_dataclass():
