@@ -40,25 +40,28 @@ def rollout_scans(jaxpr, length: int) -> int:
     return count
 
 
-def time_chunk(env, cfg) -> dict:
-    """The training chunk of a fresh run of `cfg`: its rollout copies, compile time, one call's time (after
-    the warm-up) and its last iteration's metrics."""
+def time_chunk(env, cfg, run: bool = True) -> dict:
+    """The training chunk of a fresh run of `cfg`: its rollout copies, compile time and, with `run`, one call's
+    time (after the warm-up) and its last iteration's metrics."""
     import jax
     import numpy as np
 
     from advjax.training import make_trainer
 
     tr = make_trainer(env, cfg)
-    ts = jax.jit(tr.init)(jax.random.key(cfg.seed))
+    init = jax.jit(tr.init) if run else lambda k: jax.eval_shape(tr.init, k)  # the compile needs no buffer
+    ts = init(jax.random.key(cfg.seed))
     copies = rollout_scans(jax.make_jaxpr(tr.train_chunk)(ts).jaxpr, cfg.update_every or env.episode_length)
     t0 = time.perf_counter()
     compiled = jax.jit(tr.train_chunk).lower(ts).compile()
     compile_s = time.perf_counter() - t0
+    res = {"iterations_per_chunk": cfg.iterations_per_chunk, "rollout_copies": copies, "compile_s": compile_s}
+    if not run:
+        return res
     ts = jax.block_until_ready(jax.jit(tr.warmup)(ts))
     t0 = time.perf_counter()
     _, metrics = jax.block_until_ready(compiled(ts))
-    return {"iterations_per_chunk": cfg.iterations_per_chunk, "rollout_copies": copies, "compile_s": compile_s,
-            "run_s": time.perf_counter() - t0,
+    return {**res, "run_s": time.perf_counter() - t0,
             "last_iteration_metrics": {k: float(np.asarray(v)[-1]) for k, v in jax.device_get(metrics).items()}}
 
 
@@ -70,7 +73,8 @@ def main(argv=None) -> dict:
     p.add_argument("--preset", default="cpu", help="the run's preset (networks, target alpha)")
     p.add_argument("--algo", default="adv-sac", choices=("adv-sac", "sac"))
     p.add_argument("--episodes", type=int, default=16, help="episodes per condition (train.py --target-episodes)")
-    p.add_argument("--repeats", type=int, default=3, help="timed calls after the compile")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="timed calls after the compile (--program chunk: one, or with 0 none, the compile alone)")
     p.add_argument("--policies", metavar="DIR", help="a run directory or its exports (e.g. under results/): check "
                    "its trained protagonist and adversary instead of a fresh run's")
     p.add_argument("--batch-probe", action="store_true",
@@ -102,12 +106,14 @@ def main(argv=None) -> dict:
     if args.program == "chunk":
         if args.iterations_per_chunk:
             cfg = dataclasses.replace(cfg, iterations_per_chunk=args.iterations_per_chunk)
-        res = {"benchmark": "chunk_compile", **head, **time_chunk(env, cfg)}
-        last = res["last_iteration_metrics"]
-        print(f"{cfg.task} {cfg.algo} {args.preset}, {cfg.iterations_per_chunk} iterations per chunk on "
-              f"{res['device']}: {res['rollout_copies']} rollout copies, compile {res['compile_s']:.1f} s, one chunk "
-              f"{res['run_s']:.1f} s; last iteration pro/return {last.get('pro/return', float('nan')):.6f}, "
-              f"adv/critic_loss {last.get('adv/critic_loss', float('nan')):.6f}")
+        res = {"benchmark": "chunk_compile", **head, **time_chunk(env, cfg, run=args.repeats > 0)}
+        line = (f"{cfg.task} {cfg.algo} {args.preset}, {cfg.iterations_per_chunk} iterations per chunk on "
+                f"{res['device']}: {res['rollout_copies']} rollout copies, compile {res['compile_s']:.1f} s")
+        if (last := res.get("last_iteration_metrics")) is not None:
+            line += (f", one chunk {res['run_s']:.1f} s; last iteration pro/return "
+                     f"{last.get('pro/return', float('nan')):.6f}, adv/critic_loss "
+                     f"{last.get('adv/critic_loss', float('nan')):.6f}")
+        print(line)
         return write(res, args.out)
     if not args.policies:
         ts = make_trainer(env, cfg).init(jax.random.key(0))

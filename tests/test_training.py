@@ -1020,6 +1020,20 @@ def test_a_ctrl_c_lost_in_a_gc_callback_is_raised_after_the_chunk_with_its_check
     assert checkpoint.latest_saved_step(run_dir) == 2
 
 
+def test_every_recipe_variant_of_the_time_to_target_benchmark_is_a_valid_train_py_config():
+    from benchmarks.time_to_target import COMMON, VARIANTS
+
+    for name, flags in VARIANTS.items():
+        cfg = train_cli.build_config(train_cli.parse_args(COMMON + flags))  # a typo in a flag exits here
+        assert cfg.alpha == 0.6 or cfg.task != "DClawTurnFixed", name
+    small64 = train_cli.build_config(train_cli.parse_args(COMMON + VARIANTS["small64"]))
+    cpu = train_cli.build_config(train_cli.parse_args(COMMON + ["--preset", "cpu"]))
+    assert (small64.num_envs, small64.updates_per_rollout, small64.protagonist.batch_size) == (64, 2560, 512)
+    assert small64.protagonist.layer_norm and small64.protagonist.actor_lr == cpu.protagonist.actor_lr == 1e-3
+    recipe = train_cli.build_config(train_cli.parse_args(COMMON + VARIANTS["cpu-recipe"]))
+    assert dataclasses.replace(recipe, iterations=cpu.iterations, iterations_per_chunk=cpu.iterations_per_chunk) == cpu
+
+
 def test_field_comments_and_flag_types_of_any_dataclass():
     import argparse
 
