@@ -60,10 +60,16 @@ VARIANTS = {
     # learning rates 1e-3) for 40 iterations: on 2 CPU cores it reached the bar at iteration 40, 76,800
     # protagonist updates (benchmarks/RESULTS.md, trial B). Checked every 2 iterations.
     "cpu-recipe": ["--preset", "cpu", "--iterations", "40", "--iterations-per-chunk", "2"],
-    # The same nets and rates in fewer, wider rollouts: 64 envs (2,560 env steps and 2,560 updates of batch 512
-    # per rollout), or 256 envs at a quarter of an update per env step with batch 1,024.
+    # The same nets and rates in fewer, wider rollouts: 64 envs (2,560 env steps and 2,560 updates per rollout)
+    # of batch 128 (on 2 CPU cores it reached the bar at iteration 9, 94,720 env steps) or of batch 512 (not
+    # reached by iteration 10: benchmarks/RESULTS.md), or 256 envs, one update of batch 128 per env step, or a
+    # quarter update per env step of batch 1,024.
+    "small64-b128": ["--preset", "cpu", "--num-envs", "64", "--updates-per-rollout", "2560",
+                     "--iterations", "20", "--iterations-per-chunk", "1"],
     "small64": ["--preset", "cpu", "--num-envs", "64", "--updates-per-rollout", "2560", "--batch-size", "512",
                 "--iterations", "20", "--iterations-per-chunk", "1"],
+    "small256-b128": ["--preset", "cpu", "--num-envs", "256", "--updates-per-rollout", "10240",
+                      "--buffer-capacity", "1000000", "--iterations", "20", "--iterations-per-chunk", "1"],
     "small256": ["--preset", "cpu", "--num-envs", "256", "--updates-per-rollout", "2560", "--batch-size", "1024",
                  "--buffer-capacity", "1000000", "--iterations", "20", "--iterations-per-chunk", "1"],
     # DoubleArmPick's gpu preset (its bar: 50 % against the co-trained second robot, TASK_DEFAULTS), checked
