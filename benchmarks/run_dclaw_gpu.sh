@@ -123,8 +123,9 @@ if [ "$1" = sacgap ]; then  # POP: the populations' exports; the SAC protagonist
     --jobs ${JOBS:-12} --out "$OUT/robel_vs_mjx_sac_gpu.json" 2>&1 | log sacgap &
 fi
 if [ "$1" = recipe ] || [ "${2:-}" = recipe ]; then  # WAVES: variant lists split by "|", PARALLEL runs at once (1:
-  # one after another; five at once on an H200 spent 127 s each compiling where one alone spent 48 s)
-  IFS='|' read -ra waves <<< "${WAVES:-base lr1e-3 ln c51 interleaved|envs1024 envs8192 batch16k wide simultaneous}"
+  # one after another; five at once on an H200 spent 127 s each compiling where one alone spent 48 s). First the
+  # small-batch variants of the cpu recipe, the only recipe that has reached the bar (on a CPU: RESULTS.md)
+  IFS='|' read -ra waves <<< "${WAVES:-small64-b128 small256-b128 cpu-recipe small64|base lr1e-3 ln c51 interleaved|envs1024 envs8192 batch16k wide simultaneous}"
   i=0
   for wave in "${waves[@]}"; do
     i=$((i + 1))
