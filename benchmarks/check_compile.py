@@ -82,6 +82,8 @@ def main(argv=None) -> dict:
                         "each other (the same episodes; rounding depends on the batch)")
     p.add_argument("--out", help="JSON file for the result")
     args = p.parse_args(argv)
+    if args.program == "chunk" and (args.policies or args.batch_probe):
+        p.error("--program chunk times a fresh run's training chunk; --policies and --batch-probe are the check's")
     cpu_pool.configure()
     import dataclasses
 

@@ -52,10 +52,10 @@ def test_two_large_batched_factorisations_finish_with_the_one_thread_pool():
 @pytest.mark.slow
 @pytest.mark.skipif(not TWO_CPUS, reason="the hang needs a pool of two or more threads")
 def test_the_same_program_hangs_with_xlas_default_pool():
-    # The negative control: what configure() avoids (jaxlib 0.10.2 on two or more CPUs). The deadlock needs the
-    # pool's threads to run at once: with another process keeping a core busy the program was seen to finish
-    # (2.7 s), on an idle machine it hung 3 times in 3. So up to three tries, and where none hung on a busy
-    # machine the test cannot tell and skips.
+    # The negative control: what configure() avoids (jaxlib 0.10.2 on two or more CPUs). The deadlock is a race:
+    # beside a training run on the other core the program once finished (2.7 s), while alone, and beside a busy
+    # loop on the other core, it hung 3 times in 3. So up to three tries, and where none hung on a busy machine
+    # the test cannot tell and skips.
     tries = []
     for _ in range(3):
         tries.append(cpu_pool_hang.case(2048, "all", timeout=20))
