@@ -36,10 +36,11 @@ import os
 import sys
 import time
 
-from advjax import interrupts  # nothing heavy: installed before the libraries below load
+from advjax import interrupts, stderr_filter  # nothing heavy: installed before the libraries below load
 
 if __name__ == "__main__":
     interrupts.install()
+    stderr_filter.install()  # XLA's slow-compile banner off the terminal (advjax.stderr_filter)
 try:  # Ctrl-C while the libraries load (seconds): one line and status 130, as later on
     import jax
 
@@ -80,40 +81,107 @@ parse_alphas.__name__ = "alpha list"
 
 
 def parse_args(argv):
-    """The command line; a bad --alpha raises UsageError (every other bad value exits through argparse)."""
-    return make_parser().parse_args(argv)
+    """The command line; a bad --alpha raises UsageError (every other bad value exits through argparse). Its
+    help shows the defaults of the preset and task the command line names (or the device's preset)."""
+    return make_parser(*help_preset(argv)).parse_args(argv)
 
 
-def make_parser() -> argparse.ArgumentParser:
-    """train.py's flags: the TrainConfig, SACConfig and RunOptions fields' (advjax.cli) and a few more."""
-    p = cli.Parser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-                   formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", default=None,
-                   help=f"one of {', '.join(PRESETS)} (default: gpu where JAX sees a GPU, else cpu)")
-    p.add_argument("--resume", default=None, metavar="DIR",
-                   help="continue the run in DIR exactly (its config: flags may only extend --iterations)")
-    p.add_argument("--seeds", type=int, default=None, metavar="N",
-                   help="train N seeds (--seed .. --seed+N-1) of every alpha as one vmapped population")
-    group = p.add_argument_group("the run's config (TrainConfig)", "A flag not given takes the preset's value; "
-                                 "the defaults shown are TrainConfig()'s (the tiny preset).")
-    cli.add_flags(group, TrainConfig, skip=AGENTS, types={"alpha": parse_alphas}, metavars={"update_every": "K", "alpha": "X[,X...]"},
-                  notes={"task": f"(one of {', '.join(envs.task_names())})",
-                         "alpha": "(several, comma-separated: a population)"})
-    group = p.add_argument_group("both agents (SACConfig)", "Each sets the field of both agents.")
-    cli.add_flags(group, SACConfig, defaults=TINY_AGENT, skip=SAC_SKIP, choices={"compute_dtype": COMPUTE_DTYPES})
+def help_preset(argv) -> tuple[str, str]:
+    """(preset, task) whose values --help shows as defaults: those `argv` names where they are known, else the
+    preset this device runs without --preset and TrainConfig's task."""
+    probe = argparse.ArgumentParser(add_help=False)
+    probe.add_argument("--preset", default=None)
+    probe.add_argument("--task", default=None)
+    try:
+        known, _ = probe.parse_known_args(list(argv if argv is not None else sys.argv[1:]))
+    except SystemExit:  # a flag given without its value: the real parser reports it
+        known = argparse.Namespace(preset=None, task=None)
+    preset = known.preset if known.preset in PRESETS else default_preset()
+    task = known.task if known.task in envs.task_names() else TrainConfig.task
+    return preset, task
+
+
+# train.py --help's groups: (title, description, TrainConfig fields, SACConfig fields, RunOptions fields and the
+# parser's own flags). Every flag of the rare groups (RARE) is listed by --help-all only.
+GROUPS = (
+    ("run", "What to train, for how long, where.",
+     ("seed", "iterations"), (), ("resume", "preset", "seeds", "time_limit", "stop_at_target", "max_chunks")),
+    ("task", None, ("task", "physics", "alpha", "disturbance_mode", "target_alpha", "target_noise_success",
+                    "target_adversary_success"), (), ("target_episodes",)),
+    ("algorithm", "SAC flags set the field of both agents; the adversary's own: --help-all.",
+     ("algo", "adversary_objective", "num_envs", "pro_rollouts", "adv_rollouts", "updates_per_rollout",
+      "warmup_rollouts", "buffer_capacity", "n_step", "normalize_obs", "schedule", "her_k", "adversary_her_k",
+      "update_every", "iterations_per_chunk"),
+     ("batch_size", "actor_lr", "critic_lr", "temperature_lr", "gamma", "tau", "init_temperature", "target_entropy",
+      "reward_scale", "actor_delay", "grad_clip"), ()),
+    ("networks", "Both agents' networks.", (), ("hidden", "critic_hidden", "layer_norm", "n_critics", "critic_atoms",
+                                                 "v_min", "v_max"), ()),
+    ("output", None, (), (), ("run_dir", "save_buffer", "quiet", "eval_episodes")),
+    ("update path and backend", None, (), ("fused_update", "compute_dtype"),
+     ("impl", "warp_contacts_per_env", "devices", "no_compile_cache")),
+)
+RARE = ("update path and backend", "the adversary's own", "several hosts")
+
+
+def make_parser(preset: str | None = None, task: str | None = None, full: bool = False) -> argparse.ArgumentParser:
+    """train.py's flags: the TrainConfig, SACConfig and RunOptions fields' (advjax.cli) and a few more, in GROUPS,
+    their help showing preset `preset`'s values for `task` (default: the device's preset, TrainConfig's task).
+    Without `full` the help leaves the RARE groups to --help-all."""
+    preset = preset or default_preset()
+    task = task or TrainConfig.task
+    shown = make_config(*preset_fields(preset, task))
+    epilog = __doc__.split("\n\n", 1)[1]
+    p = cli.Parser(description=__doc__.split("\n\n")[0], epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter,
+                   usage="%(prog)s [--task TASK] [--algo ALGO] [--alpha X[,X...]] [--preset PRESET] [--out DIR] [flag ...]\n"
+                         "       %(prog)s --resume DIR [--iterations N]")
+    p.add_argument("--help-all", action=_HelpAll, shown=(preset, task), help="every flag, the rare ones too")
+    own = {
+        "preset": lambda g: g.add_argument("--preset", default=None, help=f"one of {', '.join(PRESETS)} (default: "
+                                           f"{default_preset()} on this device: gpu where JAX sees a GPU, else cpu)"),
+        "resume": lambda g: g.add_argument("--resume", default=None, metavar="DIR",
+                                           help="continue the run in DIR exactly (its config: flags may only extend "
+                                                "--iterations)"),
+        "seeds": lambda g: g.add_argument("--seeds", type=int, default=None, metavar="N",
+                                          help="train N seeds (--seed .. --seed+N-1) of every alpha as one vmapped "
+                                               "population"),
+        "no_compile_cache": lambda g: g.add_argument("--no-compile-cache", action="store_true", help=NO_CACHE_HELP),
+    }
+    run_names = {f.name for f in dataclasses.fields(RunOptions)}
+    sac_skip = set(SAC_SKIP)
+    for title, description, train_fields, sac_fields, others in GROUPS:
+        text = (description + " " if description else "") + (
+            f"Defaults shown: preset {preset} for {task}." if title != "output" and (train_fields or sac_fields) else "")
+        group = p.add_argument_group(title, text.strip() or None)
+        for name in others:
+            if name in own:
+                own[name](group)
+        if train_fields:
+            cli.add_flags(group, TrainConfig, defaults=shown, skip=_all_but(TrainConfig, train_fields),
+                          types={"alpha": parse_alphas}, metavars={"update_every": "K", "alpha": "X[,X...]"},
+                          notes={"task": f"(one of {', '.join(envs.task_names())})",
+                                 "alpha": "(several, comma-separated: a population)"})
+        if sac_fields:
+            cli.add_flags(group, SACConfig, defaults=shown.protagonist, skip=_all_but(SACConfig, sac_fields) | sac_skip,
+                          choices={"compute_dtype": COMPUTE_DTYPES})
+        options = [n for n in others if n in run_names and n not in own and n not in NOT_FLAGS]
+        if options:
+            cli.add_flags(group, RunOptions, skip=_all_but(RunOptions, options), names={"run_dir": "out"},
+                          choices={"impl": IMPLS},
+                          notes={"run_dir": "(default runs/<task>-<algo>-<preset>-s<seed>, or -pop for a population)"},
+                          metavars={"run_dir": "DIR", "max_chunks": "N", "time_limit": "SECONDS", "devices": "N",
+                                    "warp_contacts_per_env": "N", "eval_episodes": "N", "target_episodes": "N"})
     group = p.add_argument_group("the adversary's own", "Each sets the adversary's field, over the flag of both "
-                                 "agents and the preset.")
+                                 f"agents and the preset. Defaults shown: preset {preset} for {task}.")
     group.add_argument("--adversary-lr", type=float, default=None, metavar="LR",
                        help="shorthand: the adversary's actor and critic learning rate (default: the protagonist's; "
                             "1e-4 in DoubleArmPick's gpu preset)")
-    cli.add_flags(group, SACConfig, prefix="adversary-", defaults=TINY_AGENT, skip=SAC_SKIP,
-                  choices={"compute_dtype": COMPUTE_DTYPES}, template=ADVERSARY_HELP)
-    group = p.add_argument_group("this invocation (RunOptions)", "Not part of the run's config.")
-    cli.add_flags(group, RunOptions, skip=NOT_FLAGS, names={"run_dir": "out"}, choices={"impl": IMPLS},
-                  notes={"run_dir": "(default runs/<task>-<algo>-<preset>-s<seed>, or -pop for a population)"},
-                  metavars={"run_dir": "DIR", "max_chunks": "N", "time_limit": "SECONDS", "devices": "N",
-                            "warp_contacts_per_env": "N", "eval_episodes": "N", "target_episodes": "N"})
-    group.add_argument("--no-compile-cache", action="store_true", help=NO_CACHE_HELP)
+    dests = cli.add_flags(group, SACConfig, prefix="adversary-", defaults=shown.adversary, skip=SAC_SKIP,
+                          choices={"compute_dtype": COMPUTE_DTYPES}, template=ADVERSARY_HELP)
+    for action in group._group_actions:  # where the preset gives the adversary its own value, that value
+        field = next((f for f, d in dests.items() if d == action.dest), None)
+        if field and getattr(shown.adversary, field) != getattr(shown.protagonist, field):
+            action.help = action.help.replace(f"(default: as --{field.replace('_', '-')})",
+                                              f"(default: {cli.default_text(getattr(shown.adversary, field))})")
     group = p.add_argument_group("several hosts")
     group.add_argument("--distributed", action="store_true",
                        help="several hosts: call jax.distributed.initialize() first (see advjax/sharding.py)")
@@ -121,7 +189,43 @@ def make_parser() -> argparse.ArgumentParser:
                        help="with --distributed: process 0's address (auto-detected on SLURM/Open MPI)")
     group.add_argument("--num-processes", type=int, default=None, help="with --distributed: number of processes")
     group.add_argument("--process-id", type=int, default=None, help="with --distributed: this process, 0..N-1")
+    _check_grouped(p)
+    if not full:  # the rare groups' flags still parse; only their help waits for --help-all
+        rare = [g for g in p._action_groups if g.title in RARE]
+        hidden = sum(len(g._group_actions) for g in rare)
+        for g in rare:
+            for action in g._group_actions:
+                action.help = argparse.SUPPRESS
+            p._action_groups.remove(g)
+        p.epilog = f"{hidden} rarer flags (the update path and backend, the adversary's own, several hosts): " \
+                   f"--help-all\n\n{epilog}"
     return p
+
+
+def _all_but(cls, names) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)} - set(names)
+
+
+def _check_grouped(p) -> None:
+    """Every TrainConfig, SACConfig and RunOptions field that is a flag has one (GROUPS names each once)."""
+    flags = set(p._option_string_actions)
+    for cls, skip in ((TrainConfig, AGENTS), (SACConfig, SAC_SKIP), (RunOptions, NOT_FLAGS)):
+        for f in dataclasses.fields(cls):
+            name = "--" + {"run_dir": "out"}.get(f.name, f.name.replace("_", "-"))
+            if f.name not in skip and name not in flags:
+                raise AssertionError(f"train.py's GROUPS leave out {cls.__name__}.{f.name}")
+
+
+class _HelpAll(argparse.Action):
+    """--help-all: the help with every group, then exit 0."""
+
+    def __init__(self, option_strings, dest, shown=(None, None), **kwargs):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+        self.shown = shown
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        make_parser(*self.shown, full=True).print_help()
+        parser.exit()
 
 
 def preset_name(args) -> str:
@@ -166,9 +270,12 @@ def build_config(args) -> TrainConfig:
         fields["iterations_per_chunk"] = math.gcd(fields["iterations"], per_chunk)
     both, own = agent_flags(args)
     try:
-        return make_config(fields, {**sac, **both}, {**adversary_sac, **both, **own})
+        cfg = make_config(fields, {**sac, **both}, {**adversary_sac, **both, **own})
+        if envs.has_physics(cfg.task):  # the profile is the env's: checked before the run directory is
+            envs.check_config(cfg.task, physics=cfg.physics)
     except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
+    return cfg
 
 
 def population_members(args, cfg):
@@ -264,10 +371,11 @@ def run_setup(args, started: float) -> tuple[TrainConfig, RunOptions]:
     members = population_members(args, cfg)
     kind = "pop" if members else f"s{cfg.seed}"
     run_dir = options.pop("run_dir", None) or os.path.join("runs", f"{cfg.task}-{cfg.algo}-{preset_name(args)}-{kind}")
+    opts = run_options(run_dir, **options, members=members, clock_start=started)  # every flag checked first
     if os.path.exists(os.path.join(run_dir, "config.json")):
         raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
     cli.check_writable_dir(run_dir, "--out")
-    return cfg, run_options(run_dir, **options, members=members, clock_start=started)
+    return cfg, opts
 
 
 def already_trained(cfg: TrainConfig, opts: RunOptions) -> str | None:
@@ -277,6 +385,7 @@ def already_trained(cfg: TrainConfig, opts: RunOptions) -> str | None:
     done = checkpoint.latest_saved_step(opts.run_dir) if opts.resume else None
     if done is None or done < cfg.iterations or opts.eval_episodes or host.exports_missing(opts.run_dir, opts.members):
         return None
+    checkpoint.check_saved_step(opts.run_dir, done)  # its exports came from it: a damaged one is not "trained"
     return (f"{opts.run_dir} is already trained to iteration {done} of {cfg.iterations}; nothing was changed "
             f"(extend it: --resume {opts.run_dir} --iterations N, N > {done}; evaluate it: python evaluate.py "
             f"{opts.run_dir})")

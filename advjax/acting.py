@@ -18,6 +18,8 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+import envs  # noqa: F401  (loads MJX quietly, before brax imports it: see advjax/__init__.py)
 from brax.training.acme import running_statistics, specs
 
 from advjax import disturbance

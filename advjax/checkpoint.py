@@ -3,7 +3,8 @@
 Layout of a run directory:
     config.json          the TrainConfig (and run options) that made the run
     checkpoints/<step>/  orbax checkpoints of the whole TrainState (both agents, targets, optimiser states,
-                         temperatures, replay buffer unless --no-save-buffer, counters, PRNG key)
+                         temperatures, replay buffer unless --no-save-buffer, counters, PRNG key), each with
+                         the sha256 of its files (advjax_sha256.json), checked before it is restored or trusted
     policy_protagonist.npz, policy_adversary.npz   small NumPy exports (advjax.policy)
     metrics.jsonl, events.out.tfevents.*            per-iteration metrics
 """
@@ -11,6 +12,7 @@ Layout of a run directory:
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import sys
@@ -152,12 +154,75 @@ def _to_tree(ts: TrainState, include_buffer: bool) -> dict:
 def latest_saved_step(run_dir: str) -> int | None:
     """The step (iteration) of the newest finished checkpoint in `run_dir/checkpoints`, or None where there is
     none; reads only the directory names (orbax names a finished one by its step, one in progress otherwise)."""
+    return max(_saved_steps(run_dir), default=None)
+
+
+# Beside orbax's files in checkpoints/<step>/: {relative path: sha256} of every other file there, written once
+# the checkpoint is finished, so a damaged one is found before orbax reads it (a restore of damaged arrays
+# fails only after TensorStore has started reads it then abandons).
+MANIFEST = "advjax_sha256.json"
+
+
+def _step_dir(run_dir: str, step: int) -> str:
+    return os.path.join(run_dir, "checkpoints", str(step))
+
+
+def _file_hashes(folder: str) -> dict[str, str]:
+    out = {}
+    for root, _, files in os.walk(folder):
+        for name in files:
+            path = os.path.join(root, name)
+            rel = os.path.relpath(path, folder)
+            if rel == MANIFEST:
+                continue
+            digest = hashlib.sha256()
+            with open(path, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    digest.update(block)
+            out[rel] = digest.hexdigest()
+    return dict(sorted(out.items()))
+
+
+def write_manifest(run_dir: str, step: int) -> None:
+    """Records the sha256 of checkpoint `step`'s files in it (MANIFEST)."""
+    folder = _step_dir(run_dir, step)
+    replace_file(os.path.join(folder, MANIFEST), json.dumps(_file_hashes(folder), indent=0))
+
+
+def check_saved_step(run_dir: str, step: int) -> None:
+    """Raises a ValueError (one line: which checkpoint, what is wrong, what to remove) where checkpoint `step`'s
+    files differ from the sha256 recorded with them. A checkpoint without a record (written before records
+    were kept) passes: its restore reports damage itself."""
+    folder = _step_dir(run_dir, step)
+    try:
+        with open(os.path.join(folder, MANIFEST)) as f:
+            recorded = json.load(f)
+        if not isinstance(recorded, dict):
+            raise ValueError("not a table")
+    except FileNotFoundError:
+        return
+    except (OSError, ValueError) as e:
+        problem = f"its checksum file {MANIFEST} is unreadable ({type(e).__name__})"
+    else:
+        found = _file_hashes(folder)
+        missing = [k for k in recorded if k not in found]
+        changed = [k for k in recorded if k in found and found[k] != recorded[k]]
+        problem = (f"{missing[0]} is missing" if missing else
+                   f"{changed[0]} does not match its checksum" + (f" (and {len(changed) - 1} more files)"
+                                                                  if len(changed) > 1 else "") if changed else None)
+        if problem is None:
+            return
+    older = [s for s in _saved_steps(run_dir) if s < step]
+    then = f"a resume then starts from checkpoint {max(older)}" if older else "a resume then trains from the start"
+    raise ValueError(f"checkpoint {step} is corrupt: {problem}; remove {folder} ({then})")
+
+
+def _saved_steps(run_dir: str) -> list[int]:
     try:
         names = os.listdir(os.path.join(run_dir, "checkpoints"))
     except OSError:
-        return None
-    steps = [int(n) for n in names if n.isdigit()]
-    return max(steps, default=None)
+        return []
+    return sorted(int(n) for n in names if n.isdigit())
 
 
 def _drop_closed_loop_callbacks() -> None:
@@ -195,6 +260,7 @@ class Checkpoints:
         config differing in more than RESUMABLE_CHANGES made (a checkpoints/ folder copied from another run)."""
         self.include_buffer = include_buffer
         self.config = config
+        self.run_dir = run_dir
         self.manager = ocp.CheckpointManager(
             os.path.abspath(os.path.join(run_dir, "checkpoints")),
             options=ocp.CheckpointManagerOptions(max_to_keep=keep, enable_async_checkpointing=False),
@@ -208,6 +274,8 @@ class Checkpoints:
         self.manager.save(step, args=ocp.args.StandardSave(_to_tree(ts, self.include_buffer)),
                           custom_metadata=made_by)
         self.manager.wait_until_finished()
+        if jax.process_index() == 0:  # several hosts: the primary host's folder holds every file
+            write_manifest(self.run_dir, step)
 
     def _check_made_by(self, step: int) -> None:
         """Raises a ValueError where checkpoint `step` records a config that differs from self.config in a field
@@ -238,6 +306,7 @@ class Checkpoints:
         step = self.manager.latest_step()
         if step is None:
             raise ValueError("no checkpoint to resume from in this run directory")
+        check_saved_step(self.run_dir, step)
         self._check_made_by(step)
         _drop_closed_loop_callbacks()
         target = _to_tree(template, self.include_buffer)

@@ -42,6 +42,7 @@ import inspect
 import io
 import os
 import sys
+import tempfile
 import textwrap
 import tokenize
 import types as pytypes
@@ -86,6 +87,11 @@ def check_writable_dir(path: str, flag: str) -> None:
         parent = os.path.dirname(parent)
     if not os.path.isdir(parent) or not os.access(parent, os.W_OK):
         raise UsageError(f"cannot create {path}: {parent} is not a writable directory; pick another {flag}")
+    try:  # permissions can say yes where the file system says no (/proc, a read-only mount, root's access())
+        os.rmdir(tempfile.mkdtemp(prefix=".advjax-check-", dir=parent))
+    except OSError as e:
+        raise UsageError(f"cannot create {path}: {parent} does not take new folders ({e.strerror}); "
+                         f"pick another {flag}") from None
 
 
 def check_amplitudes(values, flag: str) -> None:
@@ -139,6 +145,9 @@ def exit_now(rc: int, busy: Callable[[], bool]) -> int:
     if busy():
         sys.stdout.flush()
         sys.stderr.flush()
+        from advjax import stderr_filter  # light: what it forwards must reach the terminal before the exit
+
+        stderr_filter.restore()
         os._exit(rc)
     return rc
 

@@ -41,3 +41,23 @@ def configure(enabled: bool = True, directory: str | None = None) -> str | None:
     jax.config.update("jax_compilation_cache_dir", directory)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
     return directory
+
+
+def describe() -> str:
+    """Where this process's compiled programs come from, in words: JAX's persistent cache (its directory and
+    how many programs it holds) or compiling every program."""
+    import jax
+
+    if not jax.config.jax_enable_compilation_cache or not jax.config.jax_compilation_cache_dir:
+        return "no compilation cache: every program compiles"  # --no-compile-cache
+    directory = jax.config.jax_compilation_cache_dir
+    try:
+        names = [n for n in os.listdir(directory) if not n.startswith(".")]
+    except OSError:
+        names = []
+    entries = [n for n in names if n.endswith("-cache")]  # JAX writes <key>-cache and <key>-atime per program
+    held = len(entries) if entries else len(names)
+    if not held:
+        return f"JAX's compilation cache in {directory} is empty: every program compiles, kept for the next run"
+    return (f"JAX's compilation cache in {directory} holds {held} programs: those this run needs load instead of "
+            f"compiling")

@@ -22,12 +22,12 @@ from jax.experimental import multihost_utils
 from tensorboardX import SummaryWriter
 
 import envs
-from advjax import checkpoint, interrupts, training
+from advjax import checkpoint, compile_cache, interrupts, training
 from advjax.cli import UsageError
 from advjax.config import RunOptions, TrainConfig, budget
 from advjax.evaluation import device_name, evaluate_run_state, format_table, make_target_check, target_met
 from advjax.files import replace_file
-from advjax.host_format import final_line, format_check_line, format_line, format_population_line, seconds_or_never
+from advjax.host_format import final_lines, format_check_line, format_line, format_population_line, seconds_or_never
 from advjax.population import make_population, member, member_keys, member_name
 from advjax.sharding import make_mesh, shard_train_state
 
@@ -200,8 +200,9 @@ def initial_state(cfg: TrainConfig, opts: RunOptions, ckpts, mesh, init, log):
     return ts
 
 
-def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, log):
-    """A fresh run's config.json, its first line and the warm-up (random actions into the buffer)."""
+def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, log, note: str | None = None):
+    """A fresh run's config.json, its first line (then `note`) and the warm-up (random actions into the
+    buffer)."""
     members, run_dir = opts.members, opts.run_dir
     if primary:
         options = {"save_buffer": opts.save_buffer, "impl": opts.impl}
@@ -215,6 +216,8 @@ def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, 
     log(f"{cfg.task} {cfg.algo} {how}, {cfg.schedule}: {cfg.iterations} iterations, {b['pro_env_steps']:,} "
         f"protagonist and {b['adv_env_steps']:,} adversary env steps, {b['pro_updates']:,}+"
         f"{b['adv_updates']:,} updates{' per member' if members else ''}, into {run_dir}, on {device_name()}")
+    if note:
+        log(note)
     t0 = time.perf_counter()
     ts = jax.block_until_ready(jax.jit(warmup, donate_argnums=0)(ts))
     log(f"warmup: {first(ts.env_steps):,} random env steps{' per member' if members else ''} in "
@@ -420,9 +423,13 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print):
         watch = TargetWatch(env, cfg, opts.target_episodes, len(members) if members else 1, bool(members),
                             clock_start, None if opts.quiet else log)
         jobs.append((watch.check, check_args(compiled_for)))
+    compiling_note = (f"compiling the training chunk{' and the target check' if watch else ''} in the background "
+                      f"({compile_cache.describe()})")
     compiling = compile_in_background(jobs)
     if not opts.resume:
-        ts = warm_up(env, cfg, opts, ts, primary, warmup, log)
+        ts = warm_up(env, cfg, opts, ts, primary, warmup, log, compiling_note)
+    else:
+        log(compiling_note)
     t0 = time.perf_counter()
     chunk, seconds = compiling[0].result()
     log(f"compiled the training chunk in {seconds:.1f} s ({time.perf_counter() - t0:.1f} s waited for it)")
@@ -529,5 +536,5 @@ def run(cfg: TrainConfig, opts: RunOptions, log=print) -> dict:
     if members:
         for m in summary["members"]:
             print(f"{m['name']}: time to target {seconds_or_never(m['time_to_target_s'])}")
-    print(final_line(summary, cfg, opts.run_dir, population=bool(members)))
+    print("\n".join(final_lines(summary, cfg, opts.run_dir, population=bool(members))))
     return summary

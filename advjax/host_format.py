@@ -63,21 +63,50 @@ def seconds_or_never(t) -> str:
     return "not reached" if t is None else f"{t:.1f} s"
 
 
-def final_line(summary: dict, cfg, run_dir: str, population: bool) -> str:
-    """The last line of a run: how far it got, the protagonist's undisturbed success, its time to target,
-    where the run is, and the commands to evaluate and to continue it."""
+def _condition_words(values, bar) -> str:
+    """One check condition of the verdict: its success (mean [min, max] over members) and whether it reached
+    its bar, or by how many points it missed (the worst member's, for a population)."""
+    v = 100 * np.asarray(values, float)
+    shown = f"{v.mean():.0f}%" + (f" [{v.min():.0f}, {v.max():.0f}]" if v.size > 1 else "")
+    if bar is None:
+        return shown
+    below = v < 100 * bar - 1e-9
+    if not below.any():
+        return f"{shown} (bar {100 * bar:.0f}%: reached)"
+    short = 100 * bar - v.min()
+    who = f", {int(below.sum())} of {v.size} members below" if v.size > 1 else ""
+    return f"{shown} (bar {100 * bar:.0f}%: missed by {short:.0f} point{'s' if round(short) != 1 else ''}{who})"
+
+
+def final_lines(summary: dict, cfg, run_dir: str, population: bool) -> list[str]:
+    """The last lines of a run: how far it got; the verdict of its last target check in words (each condition
+    against its bar: reached, or missed by how many points); the commands to evaluate and to continue it."""
     d = shlex.quote(run_dir)
-    parts = [f"trained to iteration {summary['iteration']} ({summary['env_steps']:,} env steps"
-             f"{' per member' if population else ''}) in {summary['seconds']:.1f} s"]
-    rates = [m["undisturbed_success"] for m in summary["members"] if "undisturbed_success" in m]
-    if rates:
-        v = 100 * np.asarray(rates)
-        spread = f" [{v.min():.0f}, {v.max():.0f}] over {len(v)} members" if population else ""
-        parts.append(f"success {v.mean():.0f}%{spread} under uniform noise at alpha {UNDISTURBED_ALPHA:g} "
-                     f"({summary['check_episodes']} episodes)")
-        parts.append(f"time to target{' (every member)' if population else ''} "
-                     f"{seconds_or_never(summary['time_to_target_s'])}")
+    members = summary["members"]
+    lines = [f"trained to iteration {summary['iteration']} ({summary['env_steps']:,} env steps"
+             f"{' per member' if population else ''}) in {summary['seconds']:.1f} s; the run is in {run_dir}"]
+    rows = [m for m in members if "undisturbed_success" in m]
+    if rows:
+        t = summary["time_to_target_s"]
+        if t is not None:
+            state = f"target reached at {t:.1f} s" + (" by every member" if population else "")
+        elif population:
+            state = (f"target not reached by every member ({sum(m['time_to_target_s'] is not None for m in members)}"
+                     f" of {len(members)} reached it)")
+        else:
+            state = "target not reached"
+        conditions = [("noise", f"uniform noise at alpha {cfg.target_alpha:g}", cfg.target_noise_success),
+                      ("adversary", f"own adversary at alpha {cfg.target_alpha:g}", cfg.target_adversary_success),
+                      ("undisturbed", f"undisturbed (noise at alpha {UNDISTURBED_ALPHA:g})", None)]
+        shown = [(label, _condition_words([m[f"{key}_success"] for m in rows], bar))
+                 for key, label, bar in conditions if all(f"{key}_success" in m for m in rows)]
+        width = max(len(label) for label, _ in shown) + 1
+        lines.append(f"{state}; its last check ({summary['check_episodes']} episodes each"
+                     f"{', mean [min, max] over members' if population else ''}):")
+        lines += [f"  {label + ':':<{width}} {words}" for label, words in shown]
+    else:
+        lines.append("no target check ran (--target-episodes 0): evaluate the run to see what it learned")
     more = "" if summary["iteration"] < cfg.iterations else f" --iterations {2 * cfg.iterations}"
-    parts.append(f"run in {run_dir}; evaluate: python evaluate.py {d} --episodes 100; "
-                 f"continue: python train.py --resume {d}{more}")
-    return "; ".join(parts)
+    lines.append(f"evaluate: python evaluate.py {d} --episodes 100")
+    lines.append(f"continue: python train.py --resume {d}{more}")
+    return lines

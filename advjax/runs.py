@@ -9,9 +9,10 @@ import os
 
 import jax
 import numpy as np
+
+import envs  # noqa: F401  (loads MJX quietly, before brax imports it: see advjax/__init__.py)
 from brax.training.acme.running_statistics import NestedMeanStd
 
-import envs
 from advjax import checkpoint
 from advjax.cli import UsageError
 from advjax.config import SACConfig, TrainConfig

@@ -35,6 +35,16 @@ def task_names() -> tuple[str, ...]:
     return tuple(_TASKS)
 
 
+def check_config(name: str, **overrides) -> None:
+    """Raises the one-line ValueError that `make(name, **overrides)` would for its config (an unknown task,
+    field or physics profile, a value out of range), without building the env."""
+    if name not in task_names():
+        raise ValueError(f"unknown task {name!r}; available tasks: {', '.join(task_names())}")
+    _, config_cls = _TASKS[name]
+    check_overrides(name, config_cls, overrides)
+    config_cls(**overrides)
+
+
 def make(name: str, **overrides):
     """Builds the task `name` with config fields overridden by keyword (e.g. physics="faithful")."""
     if name not in task_names():
@@ -57,4 +67,4 @@ def make_run_env(name: str, physics: str, **overrides):
     return make(name, **({"physics": physics} if has_physics(name) else {}), **overrides)
 
 
-__all__ = ["make", "make_run_env", "has_physics", "task_names", "State", "PhysicsProfile"]
+__all__ = ["make", "check_config", "make_run_env", "has_physics", "task_names", "State", "PhysicsProfile"]

@@ -7,6 +7,9 @@ follows each licence comment (current MuJoCo refuses a declaration after a comme
 
     python -m envs.robel            # fetch into ~/.cache/advjax/robel-0.1.2 (or $ADVJAX_ROBEL_DIR)
 
+`reference()` fetches it on first use (one line on stderr says so) unless ADVJAX_ROBEL_FETCH=0, so
+`evaluate.py --sim2sim robel` and the tests that compare against ROBEL need no set-up step.
+
 `load_model()` compiles the cached model with ROBEL's own solver settings (2.5 ms, Newton, 50 iterations,
 elliptic cone, as written in its MJCF) and `Reference` carries what the task logic of `envs.dclaw` needs to
 run on it in MuJoCo C (joint addresses, ROBEL's 40 substeps per 10 Hz step, the reset state), so the same
@@ -35,6 +38,7 @@ _KEEP = ("robel/dclaw/assets/", "robel/robel-scenes/dclaw/", "robel/robel-scenes
          "robel/robel-scenes/scenes/")
 _DECLARATION = re.compile(r"^\s*<\?xml[^>]*\?>\s*$", re.MULTILINE)
 FETCH_HINT = "python -m envs.robel"
+FETCH_ENV = "ADVJAX_ROBEL_FETCH"  # "0": reference() never downloads (the model must be in the cache)
 
 CLAW_JOINTS = tuple(f"{f}J{i}{j}" for f, i in (("FF", 1), ("MF", 2), ("TH", 3)) for j in range(3))
 VALVE_JOINT = "valve_OBJRx"
@@ -75,8 +79,8 @@ def fetch(root: str | None = None) -> str:
     """Downloads robel==0.1.2's wheel without its dependencies and extracts the model into `root`."""
     root = root or cache_dir()
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "pip", "download", "-q", "--no-deps", "--only-binary=:all:",
-               f"robel=={VERSION}", "-d", tmp]
+        cmd = [sys.executable, "-m", "pip", "download", "-q", "--no-deps", "--only-binary=:all:", "--timeout", "30",
+               "--retries", "2", f"robel=={VERSION}", "-d", tmp]
         done = subprocess.run(cmd, capture_output=True, text=True)
         wheels = [f for f in os.listdir(tmp) if f.endswith(".whl")]
         if done.returncode != 0 or not wheels:
@@ -123,7 +127,16 @@ class Reference:
         return d
 
 
-def reference(root: str | None = None) -> Reference:
+def reference(root: str | None = None, fetch_missing: bool | None = None) -> Reference:
+    """ROBEL's model (from the cache `root`, default cache_dir()) with the task's addresses. Where the cache has
+    no model it is fetched first (`fetch`), with one line on stderr, unless `fetch_missing` is False (default:
+    not where ADVJAX_ROBEL_FETCH=0); a MissingReference (one line) where it cannot be had."""
+    if fetch_missing is None:
+        fetch_missing = os.environ.get(FETCH_ENV, "1") != "0"
+    if fetch_missing and not os.path.isfile(scene_path(root)):
+        print(f"fetching ROBEL {VERSION}'s D'Claw model (its MJCF and meshes, from the robel wheel on PyPI) into "
+              f"{root or cache_dir()}; once", file=sys.stderr, flush=True)
+        fetch(root)
     m = load_model(root)
     joints = [m.joint(n).id for n in CLAW_JOINTS]
     # ROBEL's actuators are declared in joint order; the task writes ctrl in CLAW_JOINTS order.

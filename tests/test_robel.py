@@ -5,6 +5,7 @@ skipped locally and fail under CI.
 """
 
 import os
+import shutil
 import zipfile
 
 import jax
@@ -154,6 +155,31 @@ def test_extract_drops_the_xml_declarations(tmp_path):
     assert not (root / "robel/dkitty").exists()
 
 
+def test_the_model_is_fetched_on_first_use_with_one_line_and_only_once(tmp_path, monkeypatch, capsys, ref):
+    """reference() fetches a missing model itself (no set-up command), saying so in one line on stderr; where
+    the cache has it, nothing is fetched and nothing printed; ADVJAX_ROBEL_FETCH=0 never fetches."""
+    fetched = []
+
+    def fake_fetch(root=None):  # the real cache's files, as fetch() would have written them
+        fetched.append(root)
+        shutil.copytree(robel.cache_dir(), root)
+        return robel.scene_path(root)
+
+    monkeypatch.setattr(robel, "fetch", fake_fetch)
+    root = str(tmp_path / "cache")
+    capsys.readouterr()
+    got = robel.reference(root)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert fetched == [root] and len(err) == 1 and err[0].startswith(f"fetching ROBEL {robel.VERSION}'s D'Claw model")
+    assert root in err[0] and got.model.nbody == ref.model.nbody
+    robel.reference(root)
+    assert fetched == [root] and capsys.readouterr().err == ""
+    monkeypatch.setenv(robel.FETCH_ENV, "0")
+    with pytest.raises(robel.MissingReference, match="python -m envs.robel"):
+        robel.reference(str(tmp_path / "other"))
+    assert fetched == [root]
+
+
 def test_missing_or_broken_cache_is_a_one_line_error(tmp_path):
     with pytest.raises(robel.MissingReference, match="python -m envs.robel") as e:
         robel.load_model(str(tmp_path))
@@ -171,6 +197,7 @@ def test_evaluate_refuses_robel_without_the_cache(tmp_path, monkeypatch, capsys)
     import evaluate
 
     monkeypatch.setenv("ADVJAX_ROBEL_DIR", str(tmp_path))
+    monkeypatch.setenv(robel.FETCH_ENV, "0")  # no download on first use: the cache stays empty
     assert evaluate.main([str(tmp_path), "--sim2sim", "robel"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "python -m envs.robel" in err[0]

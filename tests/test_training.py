@@ -724,19 +724,29 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
     args = ["--task", "PointReach", "--preset", "tiny", "--iterations", "2", "--num-envs", "8", "--out", d,
             "--quiet", "--target-episodes", "8"]
     assert train_cli.main(args) == 0
-    # The final line: the undisturbed read of the last check, the time to target, the run, what to do next.
+    # The final lines: how far it got, the verdict of the last check (each condition against its bar, in
+    # words), the commands to evaluate and to continue.
     printed = capsys.readouterr().out.strip().splitlines()
-    out = printed[-1:]
     summary = json.loads(open(os.path.join(d, "summary.json")).read())
     (only,) = summary["members"]
     # The log starts with the device it ran on (a GPU's card name), and summary.json keeps it.
     device = jax.devices()[0].device_kind
     assert printed[0].endswith(f"into {d}, on {device}") and summary["device"] == device
-    assert len(out) == 1 and out[0].startswith(f"trained to iteration 2 ({summary['env_steps']:,} env steps)")
-    assert f"success {100 * only['undisturbed_success']:.0f}% under uniform noise at alpha 0.05 (8 episodes)" in out[0]
-    assert f"time to target {train_cli.seconds_or_never(summary['time_to_target_s'])}" in out[0]
-    assert f"run in {d}; evaluate: python evaluate.py {d} --episodes 100" in out[0]
-    assert out[0].endswith(f"continue: python train.py --resume {d} --iterations 4")
+    # Before the compile, what compiles and what the compilation cache holds.
+    assert re.fullmatch(r"compiling the training chunk and the target check in the background \((JAX's compilation "
+                        r"cache in .* (is empty|holds \d+ programs).*|no compilation cache.*)\)", printed[1]), printed[1]
+    first = next(i for i, line in enumerate(printed) if line.startswith("trained to iteration"))
+    out = printed[first:]
+    assert out[0] == (f"trained to iteration 2 ({summary['env_steps']:,} env steps) in {summary['seconds']:.1f} s; "
+                      f"the run is in {d}")
+    reached = summary["time_to_target_s"] is not None
+    assert out[1].startswith("target reached at" if reached else "target not reached; its last check (8 episodes")
+    pct = {k: f"{100 * only[k + '_success']:.0f}%" for k in ("noise", "undisturbed")}
+    assert re.fullmatch(rf"  uniform noise at alpha 0\.8: +{pct['noise']} \(bar 95%: (reached|missed by \d+ points?)\)",
+                        out[2]), out[2]
+    assert re.fullmatch(rf"  undisturbed \(noise at alpha 0\.05\): +{pct['undisturbed']}", out[-3]), out[-3]
+    assert out[-2] == f"evaluate: python evaluate.py {d} --episodes 100"
+    assert out[-1] == f"continue: python train.py --resume {d} --iterations 4"
     err = _error(capsys, ["--resume", d, "--num-envs", "16"], 2)
     assert "num_envs" in err
     # The agents' update-path flags are part of the config: asking for another on resume is refused.
@@ -768,7 +778,8 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
     with open(os.path.join(d, "config.json"), "w") as f:
         json.dump(saved, f)
     before = sorted(os.listdir(os.path.join(d, "checkpoints")))
-    for step in before:  # drop the recorded config
+    for step in before:  # drop the recorded config (and the checksums, which predate nothing this old)
+        os.remove(os.path.join(d, "checkpoints", step, checkpoint.MANIFEST))
         meta = os.path.join(d, "checkpoints", step, "_CHECKPOINT_METADATA")
         with open(meta) as f:
             raw = json.load(f)
@@ -800,22 +811,24 @@ def test_unknown_physics_is_a_usage_error_and_help_lists_every_task(tmp_path, ca
 
 
 # ---- flags built from the config (advjax.cli) ------------------------------------------------------------------
-def _flags():
-    """{option string: argparse action} of train.py's parser."""
-    return {o: a for a in train_cli.make_parser()._actions for o in a.option_strings}
+def _flags(preset="tiny", task=None):
+    """{option string: argparse action} of train.py's parser (as --help-all shows it), its help showing
+    `preset`'s defaults."""
+    return {o: a for a in train_cli.make_parser(preset, task, full=True)._actions for o in a.option_strings}
 
 
-def test_cli_defaults_are_the_configs_and_every_field_has_a_flag_with_its_comment_and_default():
+@pytest.mark.parametrize("preset,task", [("tiny", None), ("cpu", None), ("gpu", "DoubleArmPick")])
+def test_cli_defaults_are_the_presets_and_every_field_has_a_flag_with_its_comment_and_default(preset, task):
     from advjax import cli
-    from advjax.config import TINY_AGENT, RunOptions
+    from advjax.config import RunOptions
 
     assert train_cli.build_config(train_cli.parse_args(["--preset", "tiny"])) == TrainConfig()
-    flags, cfg = _flags(), TrainConfig()
-    # The comments as written in advjax/config.py, the default as TrainConfig() has it.
-    assert flags["--num-envs"].help == "envs stepped together; one rollout is num_envs episodes (default: 16)"
-    assert flags["--hidden"].help == "actor hidden widths (default: 64,64)"
+    argv = ["--preset", preset] + (["--task", task] if task else [])
+    flags, cfg = _flags(preset, task), train_cli.build_config(train_cli.parse_args(argv))
+    assert train_cli.help_preset(argv) == (preset, task or TrainConfig.task)
+    # The comments as written in advjax/config.py, the default as the preset has it for the task.
+    assert flags["--num-envs"].help == f"envs stepped together; one rollout is num_envs episodes (default: {cfg.num_envs})"
     assert flags["--target-noise-success"].help.startswith("The bar of time to target")  # its group's comment
-    assert flags["--target-noise-success"].help.endswith("(default: 0.95)")
     assert flags["--warp-contacts-per-env"].help.endswith("Warp drops contacts past it. (default: 48)")
     checked = 0
     for f in dataclasses.fields(TrainConfig):
@@ -832,8 +845,7 @@ def test_cli_defaults_are_the_configs_and_every_field_has_a_flag_with_its_commen
         name = f.name.replace("_", "-")
         comment = cli.field_comments(SACConfig)[f.name]
         h = flags["--" + name].help
-        assert comment in h and h.endswith(f"(default: {cli.default_text(getattr(TINY_AGENT, f.name))})"), h
-        assert comment in flags[f"--adversary-{name}"].help and f"as --{name}" in flags[f"--adversary-{name}"].help
+        assert comment in h and h.endswith(f"(default: {cli.default_text(getattr(cfg.protagonist, f.name))})"), h
         checked += 1
     assert checked == len(dataclasses.fields(TrainConfig)) - 2 + len(dataclasses.fields(SACConfig)) - 1
     opts = RunOptions("d")
@@ -843,10 +855,51 @@ def test_cli_defaults_are_the_configs_and_every_field_has_a_flag_with_its_commen
         name = f.name.replace("_", "-")
         h = flags["--" + name].help
         assert h.endswith(f"(default: {cli.default_text(getattr(opts, f.name))})"), (f.name, h)
+    # The adversary's own flags (listed by --help-all) show the adversary's default of the preset.
+    for f in dataclasses.fields(SACConfig):
+        if f.name == "objective":
+            continue
+        name, adv = f.name.replace("_", "-"), getattr(cfg.adversary, f.name)
+        same = adv == getattr(cfg.protagonist, f.name)
+        assert flags[f"--adversary-{name}"].help.endswith(f"(default: as --{name})" if same else
+                                                          f"(default: {cli.default_text(adv)})"), (f.name, adv)
     # Every flag defaults to "not given"; the options then are RunOptions' own.
     _, options = train_cli.run_setup(train_cli.parse_args(["--task", "PointReach", "--out", "/nonexistent/x"]), 1.0)
     assert options == RunOptions("/nonexistent/x", clock_start=1.0)
     assert options.target_episodes == 16 and options.warp_contacts_per_env == 48 and options.impl == "jax"
+
+
+def test_help_shows_the_devices_preset_in_groups_and_leaves_rare_flags_to_help_all(capsys):
+    """--help shows the defaults this device runs (the cpu preset here, not TrainConfig()'s tiny one), its flags
+    in groups (run, task, algorithm, networks, output), the rare ones only under --help-all."""
+    import re
+
+    from advjax.config import default_preset, preset_config
+
+    assert default_preset() == "cpu"
+    with pytest.raises(SystemExit) as stop:
+        train_cli.parse_args(["--help"])
+    assert stop.value.code == 0
+    out = capsys.readouterr().out
+    cpu = preset_config("cpu")
+    assert cpu.iterations != TrainConfig().iterations
+    assert re.search(rf"--iterations N +protagonist\+adversary iterations in the whole run\s+\(default: {cpu.iterations}\)",
+                     out)
+    titles = re.findall(r"^([a-z][^\n]*):$", out, re.M)
+    assert titles == ["options", "run", "task", "algorithm", "networks", "output"]
+    assert "--adversary-batch-size" not in out and "--distributed" not in out and "--help-all" in out
+    with pytest.raises(SystemExit):
+        train_cli.parse_args(["--help-all"])
+    full = capsys.readouterr().out
+    assert re.findall(r"^([a-z][^\n]*):$", full, re.M)[-3:] == ["update path and backend", "the adversary's own",
+                                                                  "several hosts"]
+    assert "--adversary-batch-size" in full and "--distributed" in full
+    # The rare flags still parse without --help-all.
+    assert train_cli.parse_args(["--adversary-batch-size", "64"]).adversary_batch_size == 64
+    # --preset tiny --help shows the tiny preset's values.
+    with pytest.raises(SystemExit):
+        train_cli.parse_args(["--preset", "tiny", "--help"])
+    assert re.search(rf"--iterations N .*\s+\(default: {TrainConfig().iterations}\)", capsys.readouterr().out)
 
 
 def test_cli_flags_override_the_preset_and_the_adversary_flags_override_both_agents():
@@ -1234,7 +1287,7 @@ def test_process_age_counts_from_the_process_start_imports_included():
     assert 0.6 <= age < 30
 
 
-def test_a_damaged_checkpoint_file_is_one_line_and_exit_1(capsys, tmp_path):
+def test_a_damaged_checkpoint_file_is_one_line_and_exit_1(capsys, tmp_path, monkeypatch):
     import glob
 
     d = str(tmp_path / "run")
@@ -1246,9 +1299,18 @@ def test_a_damaged_checkpoint_file_is_one_line_and_exit_1(capsys, tmp_path):
     for path in data:  # the arrays' bytes overwritten
         with open(path, "wb") as f:
             f.write(os.urandom(100))
-    err = _error(capsys, ["--resume", d, "--iterations", "4"], 1)
-    assert "checkpoint 2 cannot be restored" in err and "Event loop is closed" not in err
-    assert "TensorStore details" not in err and os.path.join("checkpoints", "2") in err
+    # The sha256 recorded with the checkpoint finds the damage before orbax reads a byte (so no reads are left
+    # unfinished to print tracebacks at exit), for a resume that trains and for one with nothing left to train.
+    metrics = open(os.path.join(d, "metrics.jsonl")).read()
+    monkeypatch.setattr(checkpoint, "_reads_abandoned", False)  # an earlier test's orbax refusal in this process
+    for argv in (["--resume", d, "--iterations", "4"], ["--resume", d]):
+        err = _error(capsys, argv, 1)
+        assert err.startswith("error: checkpoint 2 is corrupt: default") and "does not match its checksum" in err
+        assert f"remove {os.path.join(d, 'checkpoints', '2')} (a resume then trains from the start)" in err
+    assert not checkpoint.reads_abandoned()
+    assert open(os.path.join(d, "metrics.jsonl")).read() == metrics and os.path.isdir(os.path.join(d, "checkpoints", "2"))
+    # A checkpoint without the record (written before records were kept) is refused by orbax, which leaves
+    # reads unfinished in the process: the slow test below runs that in processes of their own.
 
 
 @pytest.mark.slow
@@ -1266,12 +1328,15 @@ def test_a_damaged_checkpoint_is_one_line_on_stderr_of_both_tools(tmp_path):
     for path in glob.glob(os.path.join(d, "checkpoints", "2", "default", "ocdbt.process_0", "d", "*")):
         with open(path, "wb") as f:
             f.write(os.urandom(100))
+    os.remove(os.path.join(d, "checkpoints", "2", checkpoint.MANIFEST))  # orbax's own refusal, as before records
     metrics = open(os.path.join(d, "metrics.jsonl")).read()
     for tool in (["train.py", "--resume", d, "--iterations", "4"], ["evaluate.py", d, "--episodes", "4"]):
         done = subprocess.run([sys.executable, *tool], capture_output=True, text=True, cwd=root, timeout=600)
         assert done.returncode == 1, done.stderr[-2000:]
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error: ") and "cannot be restored" in lines[0], lines[:5]
+        assert "Event loop is closed" not in lines[0] and "TensorStore details" not in lines[0]
+        assert os.path.join("checkpoints", "2") in lines[0]
     assert open(os.path.join(d, "metrics.jsonl")).read() == metrics
 
 
