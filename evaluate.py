@@ -5,28 +5,37 @@
 Each run's protagonist (its latest checkpoint) is evaluated with a fixed key, so every policy sees the same
 episodes and the same noise, under: no disturbance (`zero`), uniform noise U(-1, 1) scaled by alpha
 (`random`), and a trained adversary scaled by alpha (`adversary`: the run's own for Adv-SAC runs, or the one
-of --adversary-from). All amplitudes of a source are one vmapped, compiled call. Success is the paper's
-("the valve reached the target at least once in the episode"); ROBEL's final-step success is saved too.
+of --adversary-from). Every cell (source, alpha) is one call of one compiled program, its source and alpha
+traced; zero does not depend on alpha and any source at alpha 0 is zero, so that cell runs once. A line per
+cell shows the progress and the time left. Success is the paper's ("the valve reached the target at least
+once in the episode"); ROBEL's final-step success is saved too.
+
+Without --out the tables are written beside the first run: RUN/table1.json for a run directory,
+<policy>.table1.json beside an exported <policy>.npz (a .md beside each; figures in the same folder). A file
+of that name that evaluate.py did not write is never replaced: pass --out.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import shutil
 import sys
+import time
 import types
 
-from advjax import interrupts  # nothing heavy: installed before the libraries below load
+from advjax import interrupts, stderr_filter  # nothing heavy: installed before the libraries below load
 
 if __name__ == "__main__":
     interrupts.install()
+    stderr_filter.install()  # XLA's slow-compile banner off the terminal (advjax.stderr_filter)
 try:  # Ctrl-C while the libraries load (seconds): one line and status 130, as later on
     from advjax import checkpoint, cli, compile_cache, cpu_pool, report_format, reports, runs
     from advjax.cli import UsageError
     from advjax.compile_cache import NO_CACHE_HELP
-    from advjax.evaluation import TABLE_ALPHAS, aggregate_seeds, device_name
+    from advjax.evaluation import TABLE_ALPHAS, aggregate_seeds, device_name, plan_cells
     from advjax.exploit import ExploitBudget
     from advjax.types import SOURCES, Source
     from envs import robel
@@ -62,7 +71,8 @@ class EvalOptions:
     mismatch_source: str = Source.ZERO  # disturbance during the mismatch grid
     mismatch_alpha: float = 0.0  # its amplitude
     # write the Table I results as JSON here (a .md table, sweep.json, valve_angle.json and PNG figures beside
-    # it; two_arm.json and fig6_two_arm.png for DoubleArmPick policies)
+    # it; two_arm.json and fig6_two_arm.png for DoubleArmPick policies); none: beside the first run
+    # (RUN/table1.json, or <policy>.table1.json beside an export)
     out: str | None = None
     # also write rollout videos of each policy per evaluated source (zero at alpha 0, the others at --video-alpha)
     # to DIR: <algo>_<run>_<source>_a<alpha>_ep<i>.<format>
@@ -261,36 +271,163 @@ class Collected:
     video_labels: set = dataclasses.field(default_factory=set)
 
 
-def run(opts: EvalOptions) -> None:
-    """Every report `opts` asks for, per policy, printed and (with --out) written after each policy."""
+TABLE_NAME = "table1.json"  # the default results file of a run directory (<policy>.table1.json for an export)
+
+
+def default_out(first_run: str) -> str:
+    """Where the tables go without --out: RUN/table1.json for a run directory, <policy>.table1.json beside an
+    exported <policy>.npz."""
+    if first_run.endswith(".npz"):
+        return os.path.splitext(first_run)[0] + "." + TABLE_NAME
+    return os.path.join(first_run, TABLE_NAME)
+
+
+def own_output(path: str) -> bool:
+    """Whether the file at `path` (a table JSON, its .md or _seeds.json) looks like evaluate.py's own: a JSON
+    list of entries with "alphas", or Markdown starting with a "## " heading (or empty)."""
+    try:
+        with open(path) as f:
+            text = f.read()
+    except (OSError, UnicodeDecodeError):
+        return False
+    if path.endswith(".md"):
+        return text == "" or text.startswith("## ")
+    try:
+        data = json.loads(text)
+    except ValueError:
+        return False
+    return isinstance(data, list) and all(isinstance(e, dict) and "alphas" in e for e in data)
+
+
+def check_default_out(out: str) -> None:
+    """A UsageError unless the default results file `out` and the files beside it can be written without
+    replacing a file evaluate.py did not make."""
+    stem = os.path.splitext(out)[0]
+    for path in (out, stem + ".md", stem + "_seeds.json"):
+        if os.path.exists(path) and not (os.path.isfile(path) and own_output(path)):
+            raise UsageError(f"{path} exists and was not written by evaluate.py; pass --out PATH to write the "
+                             f"tables elsewhere")
+    cli.check_writable_dir(os.path.dirname(os.path.abspath(out)), "--out (the default results folder)")
+
+
+def fmt_seconds(s: float) -> str:
+    return f"{s:.1f} s" if s < 600 else f"{s / 60:.1f} min"
+
+
+# Cells of at most this many episodes run on every CPU at once, with XLA's default CPU thread pool: a quarter of
+# the ~1,024 factorisations per call from which the pool's batched Cholesky splits its batch and can hang two
+# calls that run at once (advjax.cpu_pool). --exploit and --mismatch batch many more envs per call: with them
+# (or ADVJAX_CPU_POOL=one) the pool is the one-thread one and the cells run one at a time.
+CELL_THREADS_MAX_EPISODES = 256
+
+
+def cell_threads(args: argparse.Namespace) -> bool:
+    """Whether this evaluation keeps XLA's default CPU pool and runs its cells on a host thread per CPU (only
+    Table I-like cells of at most CELL_THREADS_MAX_EPISODES episodes, and not with ADVJAX_CPU_POOL=one)."""
+    if os.environ.get(cpu_pool.ENV_VAR, "").strip().lower() == "one":
+        return False
+
+    def given(name):  # the flag's value, or its default where it was not given
+        value = getattr(args, name, None)
+        return getattr(EvalOptions(), name) if value is None else value
+
+    video = given("video") is not None and given("video_episodes") > CELL_THREADS_MAX_EPISODES
+    return (not (given("exploit") or given("mismatch") or video)
+            and given("episodes") <= CELL_THREADS_MAX_EPISODES)
+
+
+def cell_workers(threads: bool) -> int:
+    """Cells evaluated at once: the CPUs this process may use where JAX computes on the CPU and `threads`, else 1."""
+    import jax
+
+    if not threads or jax.default_backend() != "cpu":
+        return 1
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+class Progress:
+    """The progress lines of one kind of report on stdout, flushed: a line per compile and one per cell as it
+    finishes, "[3/9] run  random alpha=0.5: 97% success (100 ep)  12.3 s, about 74 s left", counted over every
+    policy of the evaluation (`total` cells)."""
+
+    def __init__(self, total: int, title: str = "", episodes: int = 0):
+        self.total, self.title, self.episodes = total, title, episodes
+        self.done, self.seconds, self.label, self._since = 0, 0.0, "", None
+
+    def compiled(self, seconds: float) -> None:
+        print(f"{self.title}compiled the evaluation program of {self.label} in {seconds:.1f} s", flush=True)
+
+    def begin(self) -> None:
+        """The cells of one table start: the time left counts the wall time spent in cells so far."""
+        self._since = time.perf_counter()
+
+    def cell(self, source: str, alpha: float, res: dict, seconds: float) -> None:
+        self.done += 1
+        now = time.perf_counter()
+        self.seconds += (now - self._since) if self._since is not None else seconds
+        self._since = now
+        if "success_once" in res:
+            value = f"{100 * float(res['success_once'].mean()):.0f}% success"
+        else:
+            value = f"return {float(res['return'].mean()):.1f}"
+        n = int(res["return"].shape[0])
+        left = self.seconds / self.done * (self.total - self.done)
+        cond = "zero (no disturbance)" if source == Source.ZERO else f"{source} alpha={alpha:g}"
+        print(f"[{self.title}{self.done}/{self.total}] {self.label}  {cond}: {value} ({n} ep)  {seconds:.1f} s"
+              + (f", about {fmt_seconds(left)} left" if self.done < self.total else ", done"), flush=True)
+
+
+def run(opts: EvalOptions, workers: int = 1) -> None:
+    """Every report `opts` asks for, per policy, printed and written after each policy (to --out, or beside the
+    first run), with a progress line per cell; `workers` cells at a time."""
     shared_adv = None
     if opts.adversary_from:
         shared_adv = runs.load_adversary(opts.adversary_from)
     print(f"evaluating on {device_name()}", flush=True)
-    compiled, done, seed_groups = reports.Compiled(opts.episodes), Collected(), []
-    for pro in [pol for path in opts.runs for pol in runs.load_all(path)]:
-        p = reports.pair(pro, shared_adv or pro.adversary, opts.sources, opts.deterministic_adversary, compiled)
-        res = evaluate_pairing(opts, p, compiled, done)
+    compiled, done, seed_groups = reports.Compiled(opts.episodes, workers), Collected(), []
+    policies = [pol for path in opts.runs for pol in runs.load_all(path)]
+    out = opts.out
+    if out is None:  # checked before the first (long) evaluation, as --out is
+        out = default_out(opts.runs[0])
+        check_default_out(out)
+    pairings = [reports.pair(pro, shared_adv or pro.adversary, opts.sources, opts.deterministic_adversary, compiled)
+                for pro in policies]
+    cells = [len(plan_cells(p.sources, opts.alphas)) for p in pairings]
+    progress = Progress(sum(cells), episodes=opts.episodes)
+    kinds = len({(dataclasses.replace(p.cfg, alpha=0.0), p.adversary_deterministic) for p in pairings})
+    print(f"Table I of {len(pairings)} polic{'y' if len(pairings) == 1 else 'ies'}: {sum(cells)} cells of "
+          f"{opts.episodes} episodes (sources {','.join(opts.sources)} x alphas "
+          f"{','.join(f'{a:g}' for a in opts.alphas)}; zero, and any source at alpha 0, run once), "
+          f"{kinds} compiled program{'s' if kinds > 1 else ''}, {workers} cell{'s' if workers > 1 else ''} at a time",
+          flush=True)
+    for p in pairings:
+        progress.label = runs.short_name(p.pro.source)
+        res = evaluate_pairing(opts, p, compiled, done, progress)
         seed_groups = aggregate_seeds(done.results)
-        if opts.out:  # after every policy, before its table is shown: an evaluation cut short keeps what it showed
-            report_format.write_tables(opts.out, done.results, seed_groups, done.two_arms)
+        # after every policy, before its table is shown: an evaluation cut short keeps what it showed
+        report_format.write_tables(out, done.results, seed_groups, done.two_arms)
         print(report_format.format_policy(res, p.cfg.disturbance_mode))
     summary = report_format.format_summary(seed_groups, done.two_arms)
     if summary:
         print(summary)
-    if opts.out:  # the tables were written after the last policy
-        report_format.write_figures(os.path.dirname(os.path.abspath(opts.out)), done.sweeps, done.valves,
-                                    done.mismatches, done.two_arms)
+    # the tables were written after the last policy
+    report_format.write_figures(os.path.dirname(os.path.abspath(out)), done.sweeps, done.valves,
+                                done.mismatches, done.two_arms)
+    print(f"wrote {out} (and its .md){'' if opts.out else '; pass --out PATH to write elsewhere'}", flush=True)
 
 
-def evaluate_pairing(opts: EvalOptions, p: reports.Pairing, compiled: reports.Compiled, done: Collected) -> dict:
+def evaluate_pairing(opts: EvalOptions, p: reports.Pairing, compiled: reports.Compiled, done: Collected,
+                     progress: Progress | None = None) -> dict:
     """Table I of one pairing and the reports `opts` adds (collected in `done`); returns its Table I entry,
-    which holds its sim-to-sim and exploitability entries."""
+    which holds its sim-to-sim and exploitability entries. `progress` gets a line per Table I cell."""
     ev, alphas, seed = compiled.evaluator(p), list(opts.alphas), opts.seed
-    res = reports.table(ev, p, alphas, seed)
+    res = reports.table(ev, p, alphas, seed, progress=progress)
     done.results.append(res)
     if opts.sweep:
-        done.sweeps.append(reports.alpha_sweep(ev, p, reports.sweep_alphas(opts.sweep_max, opts.sweep_step), seed))
+        sweep = reports.sweep_alphas(opts.sweep_max, opts.sweep_step)
+        sweep_progress = Progress(len(plan_cells([s for s in p.sources if s != Source.ZERO], sweep)), "sweep ")
+        sweep_progress.label = progress.label if progress is not None else runs.short_name(p.pro.source)
+        done.sweeps.append(reports.alpha_sweep(ev, p, sweep, seed, progress=sweep_progress))
     if opts.mismatch:
         done.mismatches.append(reports.mismatch(p, opts.episodes, opts.mismatch_alpha, opts.mismatch_source, seed))
     if opts.valve_alpha is not None:
@@ -323,12 +460,14 @@ def main(argv=None) -> int:
     compile_cache.configure(enabled=not args.no_compile_cache)
 
     def body():
-        cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
+        threads = cell_threads(args)
+        if not threads:  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
+            cpu_pool.configure()
         opts = options(args)
         interrupts.raise_pending()  # one lost in a callback since the libraries loaded
-        run(opts)
+        run(opts, cell_workers(threads))
 
-    return cli.exit_status(body, "interrupted; with --out, the tables of the policies finished so far are written")
+    return cli.exit_status(body, "interrupted; the tables of the policies finished so far are written")
 
 
 if __name__ == "__main__":

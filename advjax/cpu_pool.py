@@ -1,5 +1,9 @@
 """XLA's CPU thread pool for the command-line tools (train.py, evaluate.py): one thread where JAX runs on the CPU.
 
+(evaluate.py keeps the default pool where its work is Table I-like cells of at most 256 episodes each, which it
+runs one per CPU on host threads, far below the hang's 1,024 factorisations per call; `--exploit`, `--mismatch`,
+larger cells or ADVJAX_CPU_POOL=one give it this module's one-thread pool, as train.py always has.)
+
 On the CPU, MJX's Newton solver factorises every env's constraint Hessian with LAPACK's batched Cholesky
 (jaxlib 0.10.2's `lapack_spotrf_ffi`). From about 1,024 factorisations per call that kernel splits its batch
 over XLA's intra-op thread pool and waits for the parts on the thread that called it; when two such calls run

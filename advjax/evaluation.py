@@ -1,20 +1,31 @@
-"""Evaluation of trained policies under disturbances, vmapped over amplitudes (one compile per source).
+"""Evaluation of trained policies under disturbances.
 
 Every condition uses the same fixed key, so two policies see the same episodes and the same noise. The
 protagonist acts deterministically (tanh of its mean). A learned adversary samples from its stochastic
 policy, which is what it is: with a deterministic reset and a deterministic adversary every episode would
 be the same episode.
+
+Two evaluators: `make_evaluator` (training's and exploitability's: one compile per source, the amplitudes
+vmapped) and `CellEvaluator` (evaluate.py's: ONE compiled program of one cell, `episodes` episodes of one
+source at one alpha, the source and alpha its traced arguments, called once per cell from the host; zero does
+not depend on alpha and every source at alpha 0 is zero, so that cell runs once). The second compiles once per
+config instead of once per source, and shows progress between its cells (benchmarks/eval_time.py).
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from advjax.acting import episode_summary, make_acting
+from advjax import disturbance
+from advjax.acting import episode_summary, make_acting, sizes
+from advjax.sac import make_sac
+from advjax.types import Source
 
 # The paper's Table I amplitudes and 0.05, the undisturbed read: with a deterministic reset and policy, alpha 0's
 # episodes are copies of one trajectory that differ only by rounding that depends on their row in the batch
@@ -33,19 +44,24 @@ def device_name() -> str:
 TRACES = ("valve_angle", "valve_error")
 
 
+def _summarise(rollout, pro_params, adv_params, obs_stats, alpha, key, source, adversary_deterministic):
+    """The per-episode results of one rollout (and the valve's traces where the task has a valve)."""
+    r = rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True,
+                adversary_deterministic=adversary_deterministic)
+    out = episode_summary(r)
+    if "valve_angle" in r.metrics:
+        out["valve_angle"] = r.metrics["valve_angle"].T  # [episodes, T]
+        # |wrapped distance to the target| (rad), whichever way the valve turns: D'Claw's points = 1 - d / pi
+        out["valve_error"] = (jnp.pi * (1.0 - r.metrics["points"])).T  # [episodes, T]
+    return out
+
+
 def make_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = False):
     """(pro_params, adv_params, obs_stats, alphas [A], key, source) -> dict of [A, episodes] arrays."""
     rollout = make_acting(env, cfg, episodes).rollout
 
     def one(pro_params, adv_params, obs_stats, alpha, key, source):
-        r = rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True,
-                            adversary_deterministic=adversary_deterministic)
-        out = episode_summary(r)
-        if "valve_angle" in r.metrics:
-            out["valve_angle"] = r.metrics["valve_angle"].T  # [episodes, T]
-            # |wrapped distance to the target| (rad), whichever way the valve turns: D'Claw's points = 1 - d / pi
-            out["valve_error"] = (jnp.pi * (1.0 - r.metrics["points"])).T  # [episodes, T]
-        return out
+        return _summarise(rollout, pro_params, adv_params, obs_stats, alpha, key, source, adversary_deterministic)
 
     def evaluate(pro_params, adv_params, obs_stats, alphas, key, source):
         return jax.vmap(lambda a: one(pro_params, adv_params, obs_stats, a, key, source))(alphas)
@@ -53,17 +69,152 @@ def make_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = Fals
     return jax.jit(evaluate, static_argnames="source")
 
 
+# The traced source of CellEvaluator's program: which action the adversary's slot takes.
+SOURCE_IDS = {Source.ZERO: 0, Source.RANDOM: 1, Source.ADVERSARY: 2}
+
+
+def cell_of(source: str, alpha: float) -> tuple[str, float]:
+    """The cell that evaluates `source` at `alpha`: zero at any alpha, and any source at alpha 0 (its action
+    scaled by 0), is the zero cell (zero, 0.0); every other pair is its own."""
+    return (Source.ZERO.value, 0.0) if source == Source.ZERO or float(alpha) == 0.0 else (str(source), float(alpha))
+
+
+def plan_cells(sources, alphas) -> list[tuple[str, float]]:
+    """The distinct cells (cell_of) of `sources` x `alphas`, in the order they are evaluated."""
+    cells = []
+    for source in sources:
+        for a in alphas:
+            if cell_of(source, a) not in cells:
+                cells.append(cell_of(source, a))
+    return cells
+
+
+class CellEvaluator:
+    """One cell (source, alpha) of `episodes` episodes per call of ONE compiled program, the source and alpha
+    traced: every cell of a table, a sweep or a valve curve reuses the program compiled for the first.
+
+    The adversary's slot computes the learned adversary's action and the uniform noise from the step's key, as
+    make_evaluator's programs do for their one source, and keeps the one the traced source picks (zero: zeros),
+    so a cell's episodes are those of make_evaluator's at that source and alpha. They are the same numbers up to
+    the rounding of their row in the batch (benchmarks/batch_rounding.py): make_evaluator batches all the
+    amplitudes of a source, this program one cell of `episodes` (benchmarks/eval_time.py compares the two).
+
+    `adv_params` None: no adversary (zero and random cells only). `run_cells` evaluates a list of cells with
+    progress callbacks; calling the evaluator like make_evaluator's,
+    (pro_params, adv_params, obs_stats, alphas [A], key, source) -> dict of [A, episodes], runs the cells of one
+    source (the zero cell once)."""
+
+    def __init__(self, env, cfg, episodes: int, adversary_deterministic: bool = False, workers: int = 1):
+        size = sizes(env, cfg)
+        learned_act = make_sac(size.adv_obs, size.adv_action, cfg.adversary_sac()).act
+
+        def adv_act(params, obs, key, det):  # params: (the adversary's actor or None, the traced source id)
+            actor, source_id = params
+            if actor is None:  # no adversary: its slot is never picked
+                learned = jnp.zeros((obs.shape[0], size.adv_action), jnp.float32)
+            else:
+                learned = learned_act(actor, obs, key, det)
+            noise = disturbance.adversary_action(Source.RANDOM, None, learned.shape, key)
+            return jnp.where(source_id == SOURCE_IDS[Source.ADVERSARY], learned,
+                             jnp.where(source_id == SOURCE_IDS[Source.RANDOM], noise, jnp.zeros_like(learned)))
+
+        rollout = make_acting(env, cfg, episodes, adv_act=adv_act).rollout
+
+        def cell(pro_params, adv_params, obs_stats, alpha, key, source_id):
+            return _summarise(rollout, pro_params, (adv_params, source_id), obs_stats, alpha, key, Source.ADVERSARY,
+                              adversary_deterministic)
+
+        self.episodes, self.workers = episodes, max(1, int(workers))
+        self._jit = jax.jit(cell)
+        self._programs = {}  # argument structure and shapes -> compiled program
+        self.compile_seconds = []  # per program compiled: seconds tracing and compiling it
+
+    def _program(self, args, on_compile=None):
+        leaves, tree = jax.tree.flatten(args)
+        sig = (tree, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves))
+        if sig not in self._programs:
+            t = time.perf_counter()
+            self._programs[sig] = self._jit.lower(*args).compile()
+            seconds = time.perf_counter() - t
+            self.compile_seconds.append(seconds)
+            if on_compile is not None:
+                on_compile(seconds)
+        return self._programs[sig]
+
+    def cell(self, pro_params, adv_params, obs_stats, source: str, alpha: float, key, on_compile=None) -> dict:
+        """The per-episode results of one cell, as NumPy arrays [episodes, ...]."""
+        args = (pro_params, adv_params, obs_stats, jnp.float32(alpha), key, jnp.int32(SOURCE_IDS[Source(source)]))
+        return {k: np.asarray(v) for k, v in jax.device_get(self._program(args, on_compile)(*args)).items()}
+
+    def run_cells(self, pro_params, adv_params, obs_stats, cells, key, progress=None) -> dict:
+        """{cell: per-episode results} of every distinct cell_of of `cells` ((source, alpha) pairs), each
+        evaluated once, `workers` cells at a time (host threads calling the one program; each cell's numbers do
+        not depend on it). `progress` (optional): progress.compiled(seconds) after a compile,
+        progress.begin() before the first cell and progress.cell(source, alpha, results, seconds) as each
+        finishes."""
+        todo = []
+        for source, alpha in cells:
+            if cell_of(source, alpha) not in todo:
+                todo.append(cell_of(source, alpha))
+        if not todo:
+            return {}
+        self._program((pro_params, adv_params, obs_stats, jnp.float32(0), key, jnp.int32(0)),
+                      getattr(progress, "compiled", None))
+
+        def one(c):
+            t = time.perf_counter()
+            return c, self.cell(pro_params, adv_params, obs_stats, *c, key), time.perf_counter() - t
+
+        if progress is not None and hasattr(progress, "begin"):
+            progress.begin()
+        out = {}
+        if self.workers == 1 or len(todo) == 1:
+            finished = map(one, todo)
+        else:
+            pool = concurrent.futures.ThreadPoolExecutor(min(self.workers, len(todo)))
+            finished = (f.result() for f in concurrent.futures.as_completed([pool.submit(one, c) for c in todo]))
+        try:
+            for c, res, seconds in finished:
+                out[c] = res
+                if progress is not None:
+                    progress.cell(c[0], c[1], res, seconds)
+        finally:
+            if self.workers > 1 and len(todo) > 1:
+                pool.shutdown(wait=True, cancel_futures=True)
+        return {c: out[c] for c in todo}
+
+    def __call__(self, pro_params, adv_params, obs_stats, alphas, key, source, progress=None) -> dict:
+        alphas = [float(a) for a in np.asarray(alphas).reshape(-1)]
+        res = self.run_cells(pro_params, adv_params, obs_stats, [(source, a) for a in alphas], key, progress)
+        cells = [res[cell_of(source, a)] for a in alphas]
+        return {k: np.stack([c[k] for c in cells]) for k in cells[0]}
+
+
+def make_cell_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = False,
+                        workers: int = 1) -> CellEvaluator:
+    return CellEvaluator(env, cfg, episodes, adversary_deterministic, workers)
+
+
 def evaluate_policies(evaluator, pro_params, adv_params, obs_stats, alphas, sources, seed=0,
-                      traces: bool = False) -> dict:
+                      traces: bool = False, progress=None) -> dict:
     """Per source and alpha: the mean of each per-episode result and the return's standard deviation, as
     plain Python lists. With `traces`, also per step the mean, std, min and max over episodes of the valve
-    angle and of its distance to the target."""
+    angle and of its distance to the target. A CellEvaluator evaluates each distinct cell of the whole table
+    once (plan_cells), reporting to `progress` (see CellEvaluator.run_cells)."""
     key = jax.random.key(seed)
     # The alphas as given, not as float32 rounds them; the device that ran the episodes (e.g. "cpu", "NVIDIA H100").
     out = {"alphas": [float(a) for a in alphas], "device": jax.devices()[0].device_kind}
+    cells = None
+    if isinstance(evaluator, CellEvaluator):
+        cells = evaluator.run_cells(pro_params, adv_params, obs_stats, plan_cells(sources, out["alphas"]), key,
+                                    progress)
     alphas = jnp.asarray(alphas, jnp.float32)
     for source in sources:
-        res = jax.device_get(evaluator(pro_params, adv_params, obs_stats, alphas, key, source))
+        if cells is not None:
+            per_alpha = [cells[cell_of(source, a)] for a in out["alphas"]]
+            res = {k: np.stack([c[k] for c in per_alpha]) for k in per_alpha[0]}
+        else:
+            res = jax.device_get(evaluator(pro_params, adv_params, obs_stats, alphas, key, source))
         out[source] = {k: np.asarray(v).mean(axis=1).tolist() for k, v in res.items() if k not in TRACES}
         out[source]["return_std"] = np.asarray(res["return"]).std(axis=1).tolist()
         out[source]["episodes"] = int(np.asarray(res["return"]).shape[1])

@@ -19,7 +19,8 @@ from advjax import sim2sim as sim2sim_lib
 from advjax import video
 from advjax.config import TrainConfig
 from advjax.disturbance import Disturbance
-from advjax.evaluation import evaluate_policies, make_evaluator, make_mismatch_evaluator, mismatch_grid
+from advjax.evaluation import (CellEvaluator, evaluate_policies, make_cell_evaluator, make_mismatch_evaluator,
+                               mismatch_grid)
 from advjax.exploit import ExploitBudget, Exploiter
 from advjax.plots import TWO_ARM_CONDITIONS
 from advjax.policy import load_policy
@@ -63,8 +64,8 @@ class Compiled:
     """Envs, evaluators and exploiters, each built once and shared by the pairings of one evaluation config
     (the members of a population): alpha is the evaluator's argument, not part of it."""
 
-    def __init__(self, episodes: int):
-        self.episodes = episodes
+    def __init__(self, episodes: int, workers: int = 1):
+        self.episodes, self.workers = episodes, workers  # workers: cells evaluated at once (CellEvaluator)
         self._envs, self._evaluators, self._exploiters = {}, {}, {}
 
     def env(self, task: str, physics: str):
@@ -73,10 +74,12 @@ class Compiled:
         return self._envs[task, physics]
 
     def evaluator(self, p: Pairing):
+        """The pairing's CellEvaluator: one compiled program for every cell of its tables."""
         key = (dataclasses.replace(p.cfg, alpha=0.0), p.adversary_deterministic)
         if key not in self._evaluators:
-            self._evaluators[key] = make_evaluator(p.env, p.cfg, self.episodes,
-                                                   adversary_deterministic=p.adversary_deterministic)
+            kw = {"workers": self.workers} if self.workers > 1 else {}
+            self._evaluators[key] = make_cell_evaluator(p.env, p.cfg, self.episodes,
+                                                        adversary_deterministic=p.adversary_deterministic, **kw)
         return self._evaluators[key]
 
     def exploiter(self, p: Pairing, budget: ExploitBudget) -> Exploiter:
@@ -107,15 +110,20 @@ def pair(pro: Policy, adv: Policy | None, sources, deterministic_adversary: bool
     return Pairing(pro, adv, cfg, env, stats, adv_det, tuple(sources))
 
 
-def _evaluate(ev, p: Pairing, alphas, sources, seed: int, traces: bool = False) -> dict:
+def _evaluate(ev, p: Pairing, alphas, sources, seed: int, traces: bool = False, progress=None) -> dict:
+    if isinstance(ev, CellEvaluator):  # its adversary slot is computed in every cell: None where there is none
+        adv = p.adv.actor_params if p.adv is not None else None
+        return evaluate_policies(ev, p.pro.actor_params, adv, p.stats, alphas, list(sources), seed, traces=traces,
+                                 progress=progress)
     return evaluate_policies(ev, p.pro.actor_params, p.adv_params, p.stats, alphas, list(sources), seed,
                              traces=traces)
 
 
 # ---- the reports -------------------------------------------------------------------------------------------
-def table(ev, p: Pairing, alphas, seed: int) -> dict:
-    """Table I: per source and alpha, the means over episodes, with what was evaluated."""
-    res = _evaluate(ev, p, alphas, p.sources, seed)
+def table(ev, p: Pairing, alphas, seed: int, progress=None) -> dict:
+    """Table I: per source and alpha, the means over episodes, with what was evaluated. `progress`: see
+    advjax.evaluation.CellEvaluator.run_cells."""
+    res = _evaluate(ev, p, alphas, p.sources, seed, progress=progress)
     res.update(run=p.pro.source, task=p.cfg.task, algo=p.cfg.algo, train_alpha=p.cfg.alpha,
                adversary_deterministic=p.adversary_deterministic, adversary_from=p.adv.source if p.adv else None,
                env_steps=p.pro.env_steps, seed=p.pro.seed,
@@ -123,9 +131,10 @@ def table(ev, p: Pairing, alphas, seed: int) -> dict:
     return res
 
 
-def alpha_sweep(ev, p: Pairing, alphas, seed: int) -> dict:
-    """Fig. 4: the disturbed sources (not zero) over the sweep's amplitudes, one vmapped call each."""
-    return {**p.meta(), **_evaluate(ev, p, alphas, [s for s in p.sources if s != Source.ZERO], seed)}
+def alpha_sweep(ev, p: Pairing, alphas, seed: int, progress=None) -> dict:
+    """Fig. 4: the disturbed sources (not zero) over the sweep's amplitudes."""
+    return {**p.meta(), **_evaluate(ev, p, alphas, [s for s in p.sources if s != Source.ZERO], seed,
+                                    progress=progress)}
 
 
 def sweep_alphas(sweep_max: float, step: float) -> list:

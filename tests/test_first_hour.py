@@ -192,5 +192,6 @@ def test_train_py_routes_stderr_through_the_filter():
     done = _run(["train.py", "--task", "NoSuchTask"])
     assert done.returncode == 2 and done.stderr.strip().splitlines() == [
         done.stderr.strip()] and "unknown task 'NoSuchTask'" in done.stderr
-    source = open(os.path.join(ROOT, "train.py")).read()
-    assert source.index("stderr_filter.install()") < source.index("import jax")
+    for tool in ("train.py", "evaluate.py"):
+        source = open(os.path.join(ROOT, tool)).read()
+        assert source.index("stderr_filter.install()") < source.index("import jax"), tool
