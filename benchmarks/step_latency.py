@@ -108,19 +108,11 @@ def make_rollout(env, steps: int, raw_physics: bool):
 
             (data, _), out = jax.lax.scan(body, (data, key), None, length=steps)
             return data, out
-    else:
-        def rollout(states, key):
-            def body(carry, _):
-                s, k = carry
-                k, sub = jax.random.split(k)
-                a = jax.random.uniform(sub, (s.obs.shape[0], env.action_size), minval=-1.0, maxval=1.0)
-                s = jax.vmap(env.step)(s, a)
-                return (s, k), s.reward.mean()
 
-            (states, _), rewards = jax.lax.scan(body, (states, key), None, length=steps)
-            return states, rewards
+        return jax.jit(rollout, donate_argnums=0)
+    from benchmarks.env_throughput import make_rollout as env_rollout  # the env's own step: the same program
 
-    return jax.jit(rollout, donate_argnums=0)
+    return env_rollout(env, steps)
 
 
 def initial_states(env, num_envs: int, raw_physics: bool):
