@@ -20,7 +20,7 @@ for req in pins:
     if not exact or exact.group(1) != jax_version:
         sys.exit(f"cuda extra: {req} must be pinned exactly (==) at jax's version {jax_version}")
 with tempfile.NamedTemporaryFile(suffix=".json") as report:
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--dry-run", "--no-deps", "--ignore-installed",
+    subprocess.run([sys.executable, "-m", "pip", "install", "-qq", "--dry-run", "--no-deps", "--ignore-installed",
                     "--report", report.name, *pins], check=True)
     found = {i["metadata"]["name"]: i["metadata"]["version"] for i in json.load(open(report.name))["install"]}
 wanted = {re.split(r"[\[=]", r)[0]: r.split("==")[1] for r in pins}
