@@ -350,8 +350,8 @@ class Progress:
     finishes, "[3/9] run  random alpha=0.5: 97% success (100 ep)  12.3 s, about 74 s left", counted over every
     policy of the evaluation (`total` cells)."""
 
-    def __init__(self, total: int, title: str = "", episodes: int = 0):
-        self.total, self.title, self.episodes = total, title, episodes
+    def __init__(self, total: int, title: str = ""):
+        self.total, self.title = total, title
         self.done, self.seconds, self.label, self._since = 0, 0.0, "", None
 
     def compiled(self, seconds: float) -> None:
@@ -393,7 +393,7 @@ def run(opts: EvalOptions, workers: int = 1) -> None:
     pairings = [reports.pair(pro, shared_adv or pro.adversary, opts.sources, opts.deterministic_adversary, compiled)
                 for pro in policies]
     cells = [len(plan_cells(p.sources, opts.alphas)) for p in pairings]
-    progress = Progress(sum(cells), episodes=opts.episodes)
+    progress = Progress(sum(cells))
     kinds = len({(dataclasses.replace(p.cfg, alpha=0.0), p.adversary_deterministic) for p in pairings})
     print(f"Table I of {len(pairings)} polic{'y' if len(pairings) == 1 else 'ies'}: {sum(cells)} cells of "
           f"{opts.episodes} episodes (sources {','.join(opts.sources)} x alphas "

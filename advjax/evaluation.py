@@ -79,14 +79,19 @@ def cell_of(source: str, alpha: float) -> tuple[str, float]:
     return (Source.ZERO.value, 0.0) if source == Source.ZERO or float(alpha) == 0.0 else (str(source), float(alpha))
 
 
+def distinct_cells(pairs) -> list[tuple[str, float]]:
+    """The distinct cells (cell_of) of the (source, alpha) `pairs`, in their first order."""
+    return list(dict.fromkeys(cell_of(source, a) for source, a in pairs))
+
+
 def plan_cells(sources, alphas) -> list[tuple[str, float]]:
     """The distinct cells (cell_of) of `sources` x `alphas`, in the order they are evaluated."""
-    cells = []
-    for source in sources:
-        for a in alphas:
-            if cell_of(source, a) not in cells:
-                cells.append(cell_of(source, a))
-    return cells
+    return distinct_cells((source, a) for source in sources for a in alphas)
+
+
+def _stack(cells: list[dict]) -> dict:
+    """Per-cell results [episodes, ...] of several cells as one dict of [cells, episodes, ...]."""
+    return {k: np.stack([c[k] for c in cells]) for k in cells[0]}
 
 
 class CellEvaluator:
@@ -152,10 +157,7 @@ class CellEvaluator:
         not depend on it). `progress` (optional): progress.compiled(seconds) after a compile,
         progress.begin() before the first cell and progress.cell(source, alpha, results, seconds) as each
         finishes."""
-        todo = []
-        for source, alpha in cells:
-            if cell_of(source, alpha) not in todo:
-                todo.append(cell_of(source, alpha))
+        todo = distinct_cells(cells)
         if not todo:
             return {}
         self._program((pro_params, adv_params, obs_stats, jnp.float32(0), key, jnp.int32(0)),
@@ -167,7 +169,7 @@ class CellEvaluator:
 
         if progress is not None and hasattr(progress, "begin"):
             progress.begin()
-        out = {}
+        out, pool = {}, None
         if self.workers == 1 or len(todo) == 1:
             finished = map(one, todo)
         else:
@@ -179,15 +181,14 @@ class CellEvaluator:
                 if progress is not None:
                     progress.cell(c[0], c[1], res, seconds)
         finally:
-            if self.workers > 1 and len(todo) > 1:
+            if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)
         return {c: out[c] for c in todo}
 
     def __call__(self, pro_params, adv_params, obs_stats, alphas, key, source, progress=None) -> dict:
         alphas = [float(a) for a in np.asarray(alphas).reshape(-1)]
         res = self.run_cells(pro_params, adv_params, obs_stats, [(source, a) for a in alphas], key, progress)
-        cells = [res[cell_of(source, a)] for a in alphas]
-        return {k: np.stack([c[k] for c in cells]) for k in cells[0]}
+        return _stack([res[cell_of(source, a)] for a in alphas])
 
 
 def make_cell_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = False,
@@ -211,8 +212,7 @@ def evaluate_policies(evaluator, pro_params, adv_params, obs_stats, alphas, sour
     alphas = jnp.asarray(alphas, jnp.float32)
     for source in sources:
         if cells is not None:
-            per_alpha = [cells[cell_of(source, a)] for a in out["alphas"]]
-            res = {k: np.stack([c[k] for c in per_alpha]) for k in per_alpha[0]}
+            res = _stack([cells[cell_of(source, a)] for a in out["alphas"]])
         else:
             res = jax.device_get(evaluator(pro_params, adv_params, obs_stats, alphas, key, source))
         out[source] = {k: np.asarray(v).mean(axis=1).tolist() for k, v in res.items() if k not in TRACES}

@@ -77,9 +77,9 @@ class Compiled:
         """The pairing's CellEvaluator: one compiled program for every cell of its tables."""
         key = (dataclasses.replace(p.cfg, alpha=0.0), p.adversary_deterministic)
         if key not in self._evaluators:
-            kw = {"workers": self.workers} if self.workers > 1 else {}
             self._evaluators[key] = make_cell_evaluator(p.env, p.cfg, self.episodes,
-                                                        adversary_deterministic=p.adversary_deterministic, **kw)
+                                                        adversary_deterministic=p.adversary_deterministic,
+                                                        workers=self.workers)
         return self._evaluators[key]
 
     def exploiter(self, p: Pairing, budget: ExploitBudget) -> Exploiter:

@@ -418,7 +418,7 @@ def test_pair_drops_the_missing_adversary_and_checks_the_pairing(capsys):
 
 def test_compiled_shares_evaluators_and_exploiters_across_training_alphas(monkeypatch):
     made = []
-    monkeypatch.setattr(reports, "make_cell_evaluator", lambda env, cfg, episodes, adversary_deterministic: made.append(
+    monkeypatch.setattr(reports, "make_cell_evaluator", lambda env, cfg, episodes, adversary_deterministic, workers: made.append(
         (cfg.alpha, episodes, adversary_deterministic)) or len(made))
     monkeypatch.setattr(reports, "Exploiter", lambda env, cfg, budget, episodes: made.append(("x", budget)) or "x")
     compiled = reports.Compiled(episodes=6)
