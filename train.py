@@ -86,6 +86,13 @@ def parse_args(argv):
     return make_parser(*help_preset(argv)).parse_args(argv)
 
 
+def device_preset() -> str:
+    """The preset a run here takes without --preset (default_preset()), told without initialising JAX: the
+    parser is built before the CPU pool and jax.distributed are set up, which must come first
+    (advjax.cpu_pool.computes_on_gpu)."""
+    return default_preset("gpu" if cpu_pool.computes_on_gpu() else "cpu")
+
+
 def help_preset(argv) -> tuple[str, str]:
     """(preset, task) whose values --help shows as defaults: those `argv` names where they are known, else the
     preset this device runs without --preset and TrainConfig's task."""
@@ -96,7 +103,7 @@ def help_preset(argv) -> tuple[str, str]:
         known, _ = probe.parse_known_args(list(argv if argv is not None else sys.argv[1:]))
     except SystemExit:  # a flag given without its value: the real parser reports it
         known = argparse.Namespace(preset=None, task=None)
-    preset = known.preset if known.preset in PRESETS else default_preset()
+    preset = known.preset if known.preset in PRESETS else device_preset()
     task = known.task if known.task in envs.task_names() else TrainConfig.task
     return preset, task
 
@@ -127,7 +134,7 @@ def make_parser(preset: str | None = None, task: str | None = None, full: bool =
     """train.py's flags: the TrainConfig, SACConfig and RunOptions fields' (advjax.cli) and a few more, in GROUPS,
     their help showing preset `preset`'s values for `task` (default: the device's preset, TrainConfig's task).
     Without `full` the help leaves the RARE groups to --help-all."""
-    preset = preset or default_preset()
+    preset = preset or device_preset()
     task = task or TrainConfig.task
     shown = make_config(*preset_fields(preset, task))
     epilog = __doc__.split("\n\n", 1)[1]
@@ -137,7 +144,7 @@ def make_parser(preset: str | None = None, task: str | None = None, full: bool =
     p.add_argument("--help-all", action=_HelpAll, shown=(preset, task), help="every flag, the rare ones too")
     own = {
         "preset": lambda g: g.add_argument("--preset", default=None, help=f"one of {', '.join(PRESETS)} (default: "
-                                           f"{default_preset()} on this device: gpu where JAX sees a GPU, else cpu)"),
+                                           f"{device_preset()} on this device: gpu where JAX sees a GPU, else cpu)"),
         "resume": lambda g: g.add_argument("--resume", default=None, metavar="DIR",
                                            help="continue the run in DIR exactly (its config: flags may only extend "
                                                 "--iterations)"),

@@ -59,10 +59,18 @@ def wanted(environ=None) -> bool:
         raise ValueError(f"{ENV_VAR} must be 'one' or 'all', got {setting!r}")
     if setting == "all" or not hasattr(os, "sched_setaffinity"):
         return False
+    return not computes_on_gpu(environ)
+
+
+def computes_on_gpu(environ=None) -> bool:
+    """Whether JAX will compute on a GPU, told without initialising JAX (so before configure() and
+    jax.distributed.initialize): JAX_PLATFORMS names more than cpu, or, where it is unset, a GPU build of jax
+    is installed and the system shows a GPU device."""
+    environ = os.environ if environ is None else environ
     platforms = [p.strip() for p in environ.get("JAX_PLATFORMS", "").lower().split(",") if p.strip()]
     if platforms:
-        return platforms == ["cpu"]
-    return not (gpu_build_installed() and gpu_device_present())
+        return platforms != ["cpu"]
+    return gpu_build_installed() and gpu_device_present()
 
 
 def configure(environ=None) -> bool:

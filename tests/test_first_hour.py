@@ -77,6 +77,15 @@ def test_the_tools_print_no_import_notice():
     assert refused.returncode != 0 and "Failed to import" not in refused.stdout + refused.stderr
 
 
+def test_parsing_the_command_line_leaves_jax_uninitialised():
+    """train.py's parser shows the device's preset in its help without starting JAX's backends: the one-thread
+    CPU pool (advjax.cpu_pool) and jax.distributed.initialize must come after parsing and before any backend."""
+    code = ("import train; train.parse_args([]); train.make_parser(full=True).format_help(); "
+            "from jax._src import xla_bridge; print(xla_bridge.backends_are_initialized())")
+    done = _run(["-c", code])
+    assert done.returncode == 0 and done.stdout.strip().splitlines()[-1] == "False", done.stdout + done.stderr
+
+
 # ---- the end of a run ------------------------------------------------------------------------------------------
 def _summary(members, t=None, episodes=16):
     return {"iteration": 32, "env_steps": 82560, "seconds": 522.04, "check_episodes": episodes,
