@@ -126,9 +126,58 @@ def test_every_flag_in_the_readme_is_a_flag_of_train_or_evaluate(cli_flags):
     assert not unknown, f"README.md names flags that neither train.py nor evaluate.py accepts: {unknown}"
 
 
+RESULTS_INDEX = os.path.join(ROOT, "results", "README.md")
+# A command: a backticked span that runs python or bash (after env settings, taskset, `P=...;` and the like).
+INDEX_COMMAND = re.compile(r"(?<![\w./-])(?:python3?|bash)\s")
+INDEX_COMMIT = re.compile(r"\b[Cc]ommits? `?[0-9a-f]{7,40}\b")
+INDEX_SCRIPT = re.compile(r"(?<![\w.-])(?:(?:benchmarks|advjax|envs|docs|tests|results)/[\w./-]+\.(?:py|sh)|train\.py|evaluate\.py)\b")
+
+
+def index_rows() -> list[str]:
+    """The index's rows: each folder's line under "## Folders" and every body row of its tables."""
+    rows, section = [], ""
+    for line in read(RESULTS_INDEX).splitlines():
+        if line.startswith("## "):
+            section = line[3:].strip()
+        elif section == "Folders" and line.startswith("- `"):
+            rows.append(line)
+        elif line.startswith("|") and not re.match(r"\|\s*(?:Date\s*\||-)", line):
+            rows.append(line)
+    return rows
+
+
 def test_results_index_names_every_results_folder():
-    index = read(os.path.join(ROOT, "results", "README.md"))
+    index = read(RESULTS_INDEX)
     folders = sorted(d for d in os.listdir(os.path.join(ROOT, "results"))
                      if os.path.isdir(os.path.join(ROOT, "results", d)))
     missing = [d for d in folders if f"{d}/" not in index]
     assert not missing, f"results/README.md does not index {missing}"
+    listed = {m.group(1) for row in index_rows() for m in [re.match(r"- `([^`/]+)/`", row)] if m}
+    unlisted = [d for d in folders if d not in listed]
+    assert not unlisted, f"results/README.md's Folders list has no line for {unlisted}"
+
+
+def has_command(row: str) -> bool:
+    """Whether one of the row's backticked spans (paired left to right) runs python or bash."""
+    return any(INDEX_COMMAND.search(span) for span in re.findall(r"`([^`]*)`", row))
+
+
+def test_results_index_says_how_every_row_was_made():
+    rows = index_rows()
+    assert len(rows) > 40, f"found only {len(rows)} rows in results/README.md"  # the parser sees the rows at all
+    unrecorded = [row[:100] for row in rows if "not recorded" in row.lower()]
+    assert not unrecorded, f"results/README.md rows that say 'not recorded': {unrecorded}"
+    assert "not recorded" not in read(RESULTS_INDEX).lower(), "results/README.md says 'not recorded'"
+    bare = [row[:100] for row in rows
+            if not has_command(row) and not (INDEX_COMMIT.search(row) and INDEX_SCRIPT.search(row))]
+    assert not bare, f"results/README.md rows with neither a python/bash command nor a commit and script: {bare}"
+
+
+def test_results_index_row_checks_tell_a_command_from_none():
+    assert has_command("| x | `taskset -c 0 python evaluate.py RUN --episodes 100` |")
+    assert has_command("| x | `ALGOS=sac bash benchmarks/run_dclaw_gpu.sh pop` |")
+    assert not has_command("| x | `benchmarks/sac_updates.py --batch-sizes 256` |")
+    assert not has_command("| x | `sac_updates.py` run with python `--updates 20` |")  # python outside the spans
+    assert INDEX_COMMIT.search("commit 3a9b1a8, script") and not INDEX_COMMIT.search("commit message")
+    assert INDEX_SCRIPT.search("script `benchmarks/env_throughput.py`")
+    assert not INDEX_SCRIPT.search("`results/perf_gpu/sac_updates.json`")
