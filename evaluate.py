@@ -394,7 +394,7 @@ def run(opts: EvalOptions, workers: int = 1) -> None:
                 for pro in policies]
     cells = [len(plan_cells(p.sources, opts.alphas)) for p in pairings]
     progress = Progress(sum(cells))
-    kinds = len({(dataclasses.replace(p.cfg, alpha=0.0), p.adversary_deterministic) for p in pairings})
+    kinds = len({(p.pro.task, p.pro.physics, p.lineup, p.adversary_deterministic) for p in pairings})
     print(f"Table I of {len(pairings)} polic{'y' if len(pairings) == 1 else 'ies'}: {sum(cells)} cells of "
           f"{opts.episodes} episodes (sources {','.join(opts.sources)} x alphas "
           f"{','.join(f'{a:g}' for a in opts.alphas)}; zero, and any source at alpha 0, run once), "
@@ -406,7 +406,7 @@ def run(opts: EvalOptions, workers: int = 1) -> None:
         seed_groups = aggregate_seeds(done.results)
         # after every policy, before its table is shown: an evaluation cut short keeps what it showed
         report_format.write_tables(out, done.results, seed_groups, done.two_arms)
-        print(report_format.format_policy(res, p.cfg.disturbance_mode))
+        print(report_format.format_policy(res, p.lineup.mode))
     summary = report_format.format_summary(seed_groups, done.two_arms)
     if summary:
         print(summary)
@@ -432,10 +432,10 @@ def evaluate_pairing(opts: EvalOptions, p: reports.Pairing, compiled: reports.Co
         done.mismatches.append(reports.mismatch(p, opts.episodes, opts.mismatch_alpha, opts.mismatch_source, seed))
     if opts.valve_alpha is not None:
         done.valves.append(reports.valve_curves(ev, p, opts.valve_alpha, seed))
-    if p.cfg.task == reports.TWO_ARM_TASK:
+    if p.pro.task == reports.TWO_ARM_TASK:
         done.two_arms.append(reports.two_arm(res, ev, p, seed))
-    if opts.sim2sim and p.cfg.task != reports.SIM2SIM_TASK:
-        print(f"note: sim-to-sim covers {reports.SIM2SIM_TASK} only; {p.pro.source} is {p.cfg.task}",
+    if opts.sim2sim and p.pro.task != reports.SIM2SIM_TASK:
+        print(f"note: sim-to-sim covers {reports.SIM2SIM_TASK} only; {p.pro.source} is {p.pro.task}",
               file=sys.stderr)
     elif opts.sim2sim:
         kw = dict(episodes=opts.sim2sim_episodes, seed=seed, deterministic_adversary=opts.deterministic_adversary)

@@ -26,7 +26,7 @@ from advjax.files import replace_file
 from advjax.policy import export_policy
 from advjax.cli import UsageError
 from advjax.config import SACConfig, TrainConfig
-from advjax.acting import NORM_CLIP
+from advjax.players import NORM_CLIP
 from advjax.types import TrainState
 
 # Fields a resumed run may change; every other field must match the checkpoint's config.

@@ -22,9 +22,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from advjax import disturbance
-from advjax.acting import episode_summary, make_acting, sizes
-from advjax.sac import make_sac
+from advjax import players
+from advjax.acting import episode_summary, make_acting
+from advjax.players import Lineup
 from advjax.types import Source
 
 # The paper's Table I amplitudes and 0.05, the undisturbed read: with a deterministic reset and policy, alpha 0's
@@ -44,10 +44,8 @@ def device_name() -> str:
 TRACES = ("valve_angle", "valve_error")
 
 
-def _summarise(rollout, pro_params, adv_params, obs_stats, alpha, key, source, adversary_deterministic):
+def _summarise(r) -> dict:
     """The per-episode results of one rollout (and the valve's traces where the task has a valve)."""
-    r = rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True,
-                adversary_deterministic=adversary_deterministic)
     out = episode_summary(r)
     if "valve_angle" in r.metrics:
         out["valve_angle"] = r.metrics["valve_angle"].T  # [episodes, T]
@@ -56,12 +54,16 @@ def _summarise(rollout, pro_params, adv_params, obs_stats, alpha, key, source, a
     return out
 
 
-def make_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = False):
-    """(pro_params, adv_params, obs_stats, alphas [A], key, source) -> dict of [A, episodes] arrays."""
-    rollout = make_acting(env, cfg, episodes).rollout
+def make_evaluator(env, lineup: Lineup, episodes: int, adversary_deterministic: bool = False):
+    """(pro_params, adv_params, obs_stats, alphas [A], key, source) -> dict of [A, episodes] arrays: the
+    deterministic protagonist against `source` (static) at each amplitude."""
+    rollout = make_acting(env, lineup.mode, episodes).rollout
+    agents = players.make_agents(env, lineup)
 
     def one(pro_params, adv_params, obs_stats, alpha, key, source):
-        return _summarise(rollout, pro_params, adv_params, obs_stats, alpha, key, source, adversary_deterministic)
+        pro = agents.protagonist(pro_params, obs_stats, deterministic=True)
+        return _summarise(rollout(pro, agents.disturbance(source, adv_params, obs_stats, adversary_deterministic),
+                                  alpha, key))
 
     def evaluate(pro_params, adv_params, obs_stats, alphas, key, source):
         return jax.vmap(lambda a: one(pro_params, adv_params, obs_stats, a, key, source))(alphas)
@@ -109,25 +111,19 @@ class CellEvaluator:
     (pro_params, adv_params, obs_stats, alphas [A], key, source) -> dict of [A, episodes], runs the cells of one
     source (the zero cell once)."""
 
-    def __init__(self, env, cfg, episodes: int, adversary_deterministic: bool = False, workers: int = 1):
-        size = sizes(env, cfg)
-        learned_act = make_sac(size.adv_obs, size.adv_action, cfg.adversary_sac()).act
-
-        def adv_act(params, obs, key, det):  # params: (the adversary's actor or None, the traced source id)
-            actor, source_id = params
-            if actor is None:  # no adversary: its slot is never picked
-                learned = jnp.zeros((obs.shape[0], size.adv_action), jnp.float32)
-            else:
-                learned = learned_act(actor, obs, key, det)
-            noise = disturbance.adversary_action(Source.RANDOM, None, learned.shape, key)
-            return jnp.where(source_id == SOURCE_IDS[Source.ADVERSARY], learned,
-                             jnp.where(source_id == SOURCE_IDS[Source.RANDOM], noise, jnp.zeros_like(learned)))
-
-        rollout = make_acting(env, cfg, episodes, adv_act=adv_act).rollout
+    def __init__(self, env, lineup: Lineup, episodes: int, adversary_deterministic: bool = False, workers: int = 1):
+        agents = players.make_agents(env, lineup)
+        rollout = make_acting(env, lineup.mode, episodes).rollout
+        n = agents.size.adv_action
 
         def cell(pro_params, adv_params, obs_stats, alpha, key, source_id):
-            return _summarise(rollout, pro_params, (adv_params, source_id), obs_stats, alpha, key, Source.ADVERSARY,
-                              adversary_deterministic)
+            # adv_params None: no adversary, its slot is never picked
+            learned = (players.zero(n) if adv_params is None else
+                       agents.adversary(adv_params, obs_stats, adversary_deterministic))
+            by_id = sorted({Source.ZERO: players.zero(n), Source.RANDOM: players.uniform(n),
+                            Source.ADVERSARY: learned}.items(), key=lambda kv: SOURCE_IDS[kv[0]])
+            pro = agents.protagonist(pro_params, obs_stats, deterministic=True)
+            return _summarise(rollout(pro, players.pick(source_id, [p for _, p in by_id]), alpha, key))
 
         self.episodes, self.workers = episodes, max(1, int(workers))
         self._jit = jax.jit(cell)
@@ -191,9 +187,9 @@ class CellEvaluator:
         return _stack([res[cell_of(source, a)] for a in alphas])
 
 
-def make_cell_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = False,
+def make_cell_evaluator(env, lineup: Lineup, episodes: int, adversary_deterministic: bool = False,
                         workers: int = 1) -> CellEvaluator:
-    return CellEvaluator(env, cfg, episodes, adversary_deterministic, workers)
+    return CellEvaluator(env, lineup, episodes, adversary_deterministic, workers)
 
 
 def evaluate_policies(evaluator, pro_params, adv_params, obs_stats, alphas, sources, seed=0,
@@ -228,7 +224,7 @@ def evaluate_policies(evaluator, pro_params, adv_params, obs_stats, alphas, sour
 
 def evaluate_run_state(env, ts, cfg, episodes: int, alphas=TABLE_ALPHAS, seed=0) -> dict:
     """The protagonist of a run under no disturbance, uniform noise and the run's own adversary."""
-    evaluator = make_evaluator(env, cfg, episodes)
+    evaluator = make_evaluator(env, Lineup.of(cfg), episodes)
     sources = ["zero", "random"] + (["adversary"] if cfg.algo == "adv-sac" else [])
     res = evaluate_policies(evaluator, ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, alphas,
                             sources, seed)
@@ -244,18 +240,21 @@ def make_target_check(env, cfg, episodes: int, population: bool = False):
     Adv-SAC, "adversary" (the run's own adversary, sampling, at cfg.target_alpha): the episodes of
     make_evaluator's, the conditions vmapped in one rollout, so one env step compiles. One jitted call; with
     `population`, vmapped over a leading member axis of the parameters (each rate then [members])."""
-    rollout = make_acting(env, cfg, episodes).rollout
+    rollout = make_acting(env, cfg.disturbance_mode, episodes).rollout
+    agents = players.make_agents(env, Lineup.of(cfg))
     key = jax.random.key(0)
     names = ["undisturbed", "noise"] + (["adversary"] if cfg.algo == "adv-sac" else [])
     alphas = jnp.asarray([UNDISTURBED_ALPHA, cfg.target_alpha, cfg.target_alpha][:len(names)], jnp.float32)
     learned = jnp.asarray([False, False, True][:len(names)])
 
     def check(pro_params, adv_params, obs_stats):
+        pro = agents.protagonist(pro_params, obs_stats, deterministic=True)
+        noise = players.uniform(agents.size.adv_action)
+
         def rate(alpha, use_adversary):
-            r = rollout(pro_params, adv_params, obs_stats, alpha, key, "random", deterministic=True,
-                        adversary_deterministic=False,
-                        use_adversary=use_adversary if cfg.algo == "adv-sac" else None)
-            return episode_summary(r)["success_once"].mean()
+            disturbance = (players.choose(use_adversary, agents.adversary(adv_params, obs_stats), noise)
+                           if cfg.algo == "adv-sac" else noise)
+            return episode_summary(rollout(pro, disturbance, alpha, key))["success_once"].mean()
 
         rates = jax.vmap(rate)(alphas, learned)
         return {name: rates[i] for i, name in enumerate(names)}
@@ -376,18 +375,19 @@ def format_table(results: dict, metric: str = "success_once", row_names: dict | 
 MISMATCH_SCALES = (0.5, 0.75, 1.0, 1.5, 2.0)  # the RARL / Tessler et al. range for mass, applied to every field
 
 
-def make_mismatch_evaluator(env, cfg, episodes: int, adversary_deterministic: bool = False):
+def make_mismatch_evaluator(env, lineup: Lineup, episodes: int, adversary_deterministic: bool = False):
     """(pro_params, adv_params, obs_stats, env_params [G], alpha, key, source) -> dict of [G, episodes].
 
     `env_params` is a batch of the task's traced parameters (e.g. DClawParams with leading axis G): the whole
     grid is one vmapped, compiled call, since the parameters are traced model fields.
     """
-    rollout = make_acting(env, cfg, episodes).rollout
+    rollout = make_acting(env, lineup.mode, episodes).rollout
+    agents = players.make_agents(env, lineup)
 
     def one(pro_params, adv_params, obs_stats, env_params, alpha, key, source):
-        r = rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True,
-                            adversary_deterministic=adversary_deterministic, env_params=env_params)
-        return episode_summary(r)
+        pro = agents.protagonist(pro_params, obs_stats, deterministic=True)
+        adv = agents.disturbance(source, adv_params, obs_stats, adversary_deterministic)
+        return episode_summary(rollout(pro, adv, alpha, key, env_params))
 
     def evaluate(pro_params, adv_params, obs_stats, env_params, alpha, key, source):
         return jax.vmap(lambda p: one(pro_params, adv_params, obs_stats, p, alpha, key, source))(env_params)

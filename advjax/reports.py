@@ -17,15 +17,14 @@ import numpy as np
 
 from advjax import sim2sim as sim2sim_lib
 from advjax import video
-from advjax.config import TrainConfig
 from advjax.disturbance import Disturbance
 from advjax.evaluation import (CellEvaluator, evaluate_policies, make_cell_evaluator, make_mismatch_evaluator,
                                mismatch_grid)
 from advjax.exploit import ExploitBudget, Exploiter
 from advjax.plots import TWO_ARM_CONDITIONS
 from advjax.policy import load_policy
-from advjax.runs import (Policy, UsageError, evaluation_config, export_path, make_env, pair_stats,
-                         short_name)
+from advjax.players import Lineup
+from advjax.runs import Policy, UsageError, attack_config, export_path, lineup, make_env, pair_stats, short_name
 from advjax.types import ObsStats, Source
 
 TWO_ARM_TASK = "DoubleArmPick"  # Fig. 6: the second robot as trained adversary, random robot, locked robot
@@ -42,7 +41,7 @@ class Pairing:
 
     pro: Policy
     adv: Policy | None  # None: no adversary (the adversary source is then not evaluated)
-    cfg: TrainConfig  # evaluation_config(pro, adv, stats)
+    lineup: Lineup  # runs.lineup(pro, adv, stats): the two players' networks and the disturbance mode
     env: object
     stats: ObsStats | None  # pair_stats(pro, adv)
     adversary_deterministic: bool  # asked for, or forced by an adversary export without a log-std head
@@ -55,8 +54,8 @@ class Pairing:
 
     def meta(self) -> dict:
         """The fields that head each figure entry (sweep, valve angle, mismatch) of this pairing."""
-        return dict(run=self.pro.source, algo=self.cfg.algo, adversary_from=self.adv.source if self.adv else None,
-                    task=self.cfg.task, train_alpha=self.cfg.alpha, env_steps=self.pro.env_steps,
+        return dict(run=self.pro.source, algo=self.pro.algo, adversary_from=self.adv.source if self.adv else None,
+                    task=self.pro.task, train_alpha=self.pro.train_alpha, env_steps=self.pro.env_steps,
                     seed=self.pro.seed)
 
 
@@ -75,21 +74,22 @@ class Compiled:
 
     def evaluator(self, p: Pairing):
         """The pairing's CellEvaluator: one compiled program for every cell of its tables."""
-        key = (dataclasses.replace(p.cfg, alpha=0.0), p.adversary_deterministic)
+        key = (p.pro.task, p.pro.physics, p.lineup, p.adversary_deterministic)
         if key not in self._evaluators:
-            self._evaluators[key] = make_cell_evaluator(p.env, p.cfg, self.episodes,
+            self._evaluators[key] = make_cell_evaluator(p.env, p.lineup, self.episodes,
                                                         adversary_deterministic=p.adversary_deterministic,
                                                         workers=self.workers)
         return self._evaluators[key]
 
     def exploiter(self, p: Pairing, budget: ExploitBudget) -> Exploiter:
-        key = dataclasses.replace(p.cfg, alpha=0.0)  # fresh adversaries sample, whatever the pairing's adversary
-        if key not in self._exploiters:
+        # fresh adversaries sample, whatever the pairing's adversary; the members' alphas are the exploiter's input
+        cfg = attack_config(p.pro, p.lineup.normalize_obs)
+        if cfg not in self._exploiters:
             try:
-                self._exploiters[key] = Exploiter(p.env, p.cfg, budget, self.episodes)
+                self._exploiters[cfg] = Exploiter(p.env, cfg, budget, self.episodes)
             except ValueError as e:
                 raise UsageError(f"--exploit: {p.pro.source}: {e}") from None
-        return self._exploiters[key]
+        return self._exploiters[cfg]
 
 
 def pair(pro: Policy, adv: Policy | None, sources, deterministic_adversary: bool, compiled: Compiled) -> Pairing:
@@ -102,12 +102,11 @@ def pair(pro: Policy, adv: Policy | None, sources, deterministic_adversary: bool
               file=sys.stderr)
         sources.remove(Source.ADVERSARY)
     stats = pair_stats(pro, adv)
-    cfg = evaluation_config(pro, adv, stats)
-    env = compiled.env(cfg.task, cfg.physics)
+    env = compiled.env(pro.task, pro.physics)
     adv_det = deterministic_adversary or (adv is not None and not adv.can_sample)
     if adv is not None and not adv.can_sample and not deterministic_adversary:
         print(f"note: {adv.source} has no log-std head; its adversary acts deterministically", file=sys.stderr)
-    return Pairing(pro, adv, cfg, env, stats, adv_det, tuple(sources))
+    return Pairing(pro, adv, lineup(pro, adv, stats), env, stats, adv_det, tuple(sources))
 
 
 def _evaluate(ev, p: Pairing, alphas, sources, seed: int, traces: bool = False, progress=None) -> dict:
@@ -124,7 +123,7 @@ def table(ev, p: Pairing, alphas, seed: int, progress=None) -> dict:
     """Table I: per source and alpha, the means over episodes, with what was evaluated. `progress`: see
     advjax.evaluation.CellEvaluator.run_cells."""
     res = _evaluate(ev, p, alphas, p.sources, seed, progress=progress)
-    res.update(run=p.pro.source, task=p.cfg.task, algo=p.cfg.algo, train_alpha=p.cfg.alpha,
+    res.update(run=p.pro.source, task=p.pro.task, algo=p.pro.algo, train_alpha=p.pro.train_alpha,
                adversary_deterministic=p.adversary_deterministic, adversary_from=p.adv.source if p.adv else None,
                env_steps=p.pro.env_steps, seed=p.pro.seed,
                deterministic_reset=bool(getattr(p.env, "deterministic_reset", False)))
@@ -153,7 +152,7 @@ def mismatch(p: Pairing, episodes: int, alpha: float, source: str, seed: int) ->
     `alpha`."""
     if source == Source.ADVERSARY and p.adv is None:
         raise UsageError(f"--mismatch-source adversary needs an adversary for {p.pro.source}")
-    mev = make_mismatch_evaluator(p.env, p.cfg, episodes, adversary_deterministic=p.adversary_deterministic)
+    mev = make_mismatch_evaluator(p.env, p.lineup, episodes, adversary_deterministic=p.adversary_deterministic)
     return {**p.meta(), **mismatch_grid(mev, p.env, p.pro.actor_params, p.adv_params, p.stats, alpha, source,
                                         seed=seed)}
 
@@ -268,20 +267,20 @@ def videos(p: Pairing, out_dir: str, used: set, *, alpha: float | None, episodes
     """Rollout videos of the pairing, `episodes` per evaluated source (zero once, at alpha 0; the others at
     `alpha`, by default VIDEO_ALPHA or TWO_ARM_ALPHA for the two-arm task), labelled <algo>_<run>; a label in
     `used` (the same run twice) gets a suffix -2, -3, ... Returns the paths written."""
-    pro, cfg = p.pro, p.cfg
+    pro = p.pro
     if getattr(p.env, "mj_model", None) is None:
-        print(f"note: {cfg.task} has no MuJoCo model to render; no video of {pro.source}", file=sys.stderr)
+        print(f"note: {pro.task} has no MuJoCo model to render; no video of {pro.source}", file=sys.stderr)
         return []
     if alpha is None:
-        alpha = TWO_ARM_ALPHA if cfg.task == TWO_ARM_TASK else VIDEO_ALPHA
+        alpha = TWO_ARM_ALPHA if pro.task == TWO_ARM_TASK else VIDEO_ALPHA
     conditions = ([(Source.ZERO.value, 0.0)] if Source.ZERO in p.sources else []) + [
         (s, alpha) for s in p.sources if s != Source.ZERO]
-    label = base = f"{cfg.algo}_{short_name(pro.source)}"
+    label = base = f"{pro.algo}_{short_name(pro.source)}"
     n = 2
     while label in used:
         label, n = f"{base}-{n}", n + 1
     used.add(label)
     width, height = size
-    return video.write_condition_videos(out_dir, p.env, cfg, pro.actor_params, p.adv_params, p.stats, conditions,
+    return video.write_condition_videos(out_dir, p.env, p.lineup, pro.actor_params, p.adv_params, p.stats, conditions,
                                         episodes=episodes, label=label, seed=seed, fmt=fmt, width=width,
                                         height=height, adversary_deterministic=p.adversary_deterministic)

@@ -16,6 +16,7 @@ from brax.training.acme.running_statistics import NestedMeanStd
 from advjax import checkpoint
 from advjax.cli import UsageError
 from advjax.config import SACConfig, TrainConfig
+from advjax.players import Lineup
 from advjax.policy import actor_params_from_export, load_policy
 from advjax.population import member_name
 from advjax.training import make_trainer
@@ -146,12 +147,18 @@ def pair_stats(pro: Policy, adv: Policy | None) -> ObsStats | None:
     return ObsStats(pro=pro_s, adv=adv_s)
 
 
-def evaluation_config(pro: Policy, adv: Policy | None, stats) -> TrainConfig:
-    """The TrainConfig that evaluates `pro` against `adv`; `stats` is their pair_stats."""
-    return TrainConfig(task=pro.task, physics=pro.physics, algo=pro.algo, alpha=pro.train_alpha,
-                       disturbance_mode=pro.disturbance_mode, normalize_obs=stats is not None,
-                       protagonist=SACConfig(hidden=pro.hidden),
-                       adversary=SACConfig(hidden=adv.hidden if adv else pro.hidden))
+def lineup(pro: Policy, adv: Policy | None, stats) -> Lineup:
+    """What evaluating `pro` against `adv` takes of their networks; `stats` is their pair_stats."""
+    return Lineup(mode=pro.disturbance_mode, normalize_obs=stats is not None, protagonist=SACConfig(hidden=pro.hidden),
+                  adversary=SACConfig(hidden=adv.hidden if adv else pro.hidden))
+
+
+def attack_config(pro: Policy, normalize_obs: bool) -> TrainConfig:
+    """The TrainConfig of `pro`'s run as far as an export tells it: what fresh adversaries (advjax.exploit) are
+    trained from."""
+    return TrainConfig(task=pro.task, physics=pro.physics, algo=pro.algo, alpha=0.0,  # alphas: the exploiter's input
+                       disturbance_mode=pro.disturbance_mode, normalize_obs=normalize_obs,
+                       protagonist=SACConfig(hidden=pro.hidden), adversary=SACConfig(hidden=pro.hidden))
 
 
 def short_name(path: str) -> str:

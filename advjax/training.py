@@ -53,9 +53,10 @@ import jax
 import jax.numpy as jnp
 
 from advjax import sharding
-from advjax.acting import (Acting, agent_input, episode_summary, init_obs_stats, is_goal_task, make_acting, sizes,
-                            update_obs_stats)
+from advjax import players
+from advjax.acting import Acting, agent_input, episode_summary, init_obs_stats, make_acting, update_obs_stats
 from advjax.config import TrainConfig
+from advjax.players import Agents, Lineup, is_goal_task, sizes
 from advjax.replay import make_replay
 from advjax.sac import SAC, make_sac, mean_metrics
 from advjax.types import Replay, Role, Rollout, Schedule, Source, Trainer, TrainState
@@ -106,6 +107,7 @@ class Parts(NamedTuple):
     pro: SAC  # the protagonist's SAC functions
     adv: SAC  # the adversary's
     acting: Acting  # rollouts of cfg.num_envs envs
+    agents: Agents  # the policies of both agents
     replay: Replay
     mesh: Any  # None: one device
 
@@ -120,7 +122,7 @@ def init(p: Parts, key: jax.Array) -> TrainState:
     k_pro, k_adv, key = jax.random.split(key, 3)
     zero = jnp.zeros((), jnp.int32)
     ts = TrainState(pro=p.pro.init(k_pro), adv=p.adv.init(k_adv), buffer=p.replay.init(),
-                    obs_stats=init_obs_stats(sizes(p.env, p.cfg)),
+                    obs_stats=init_obs_stats(p.acting.size),
                     alpha=jnp.asarray(p.cfg.training_alpha(), jnp.float32), key=key, iteration=zero,
                     env_steps=zero, pro_env_steps=zero, adv_env_steps=zero)
     return p.constrain(ts)
@@ -130,9 +132,15 @@ def store(p: Parts, ts: TrainState, r: Rollout) -> TrainState:
     """The rollout's steps into the replay, both agents' observation statistics and the env-step counter."""
     adv_obs = r.obs if r.adv_obs is None else r.adv_obs
     ts = ts.replace(buffer=p.replay.insert(ts.buffer, r),
-                    obs_stats=update_obs_stats(p.cfg, ts.obs_stats, r.obs, adv_obs),
+                    obs_stats=update_obs_stats(p.cfg.normalize_obs, ts.obs_stats, r.obs, adv_obs),
                     env_steps=ts.env_steps + r.reward.shape[0] * r.reward.shape[1])
     return p.constrain(ts)  # buffer rows stay split, the rest replicated
+
+
+def training_players(p: Parts, ts: TrainState) -> tuple[players.Policy, players.Policy]:
+    """The protagonist (sampling) and the training disturbance (cfg.train_source; the adversary sampling)."""
+    return (p.agents.protagonist(ts.pro.actor_params, ts.obs_stats),
+            p.agents.disturbance(p.cfg.train_source, ts.adv.actor_params, ts.obs_stats))
 
 
 def learn(p: Parts, ts: TrainState, learner: Role, key: jax.Array, n_updates: int):
@@ -141,8 +149,9 @@ def learn(p: Parts, ts: TrainState, learner: Role, key: jax.Array, n_updates: in
 
     def sample(k):
         t = p.replay.sample(ts.buffer, k, learner)
-        return t.replace(obs=agent_input(p.cfg, t.obs, ts.obs_stats, learner),
-                         next_obs=agent_input(p.cfg, t.next_obs, ts.obs_stats, learner))
+        norm = p.cfg.normalize_obs
+        return t.replace(obs=agent_input(norm, t.obs, ts.obs_stats, learner),
+                         next_obs=agent_input(norm, t.next_obs, ts.obs_stats, learner))
 
     def body(a, k):
         k_sample, k_update = jax.random.split(k)
@@ -197,8 +206,7 @@ def interleaved(p: Parts, ts: TrainState, learner, k_roll: jax.Array, k_learn: j
     def burst(carry, xs):
         ts, states = carry
         keys, k = xs
-        states, r = p.acting.steps(states, keys, ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, ts.alpha,
-                                   cfg.train_source)
+        states, r = p.acting.steps(states, keys, *training_players(p, ts), ts.alpha)
         ts, losses = learn_step(p, store(p, ts, r), learner, k, cfg.updates_per_rollout // bursts)
         return (ts, states), (r, losses)
 
@@ -218,8 +226,7 @@ def rollout_and_learn(p: Parts, ts: TrainState, learner):
     if cfg.update_every:
         ts, r, losses = interleaved(p, ts, learner, k_roll, k_learn)
     else:
-        r = p.acting.rollout(ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, ts.alpha, k_roll,
-                             cfg.train_source)
+        r = p.acting.rollout(*training_players(p, ts), ts.alpha, k_roll)
         ts, losses = learn_step(p, store(p, ts, r), learner, k_learn, cfg.updates_per_rollout)
     steps = r.reward.shape[0] * r.reward.shape[1]
     summary = jax.tree.map(jnp.mean, episode_summary(r))
@@ -292,8 +299,7 @@ def warmup(p: Parts, ts: TrainState) -> TrainState:
 
     def body(s, _):
         key, k = jax.random.split(s.key)
-        r = p.acting.rollout(s.pro.actor_params, s.adv.actor_params, s.obs_stats, s.alpha, k, source,
-                             random_protagonist=True)
+        r = p.acting.rollout(players.uniform(p.acting.size.pro_action), p.agents.disturbance(source), s.alpha, k)
         return store(p, s.replace(key=key), r), None
 
     ts, _ = jax.lax.scan(body, ts, None, length=p.cfg.warmup_rollouts)
@@ -308,11 +314,13 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
     (or a one-device mesh) is the single-device program.
     """
     mesh = check_run(env, cfg, mesh)
-    size = sizes(env, cfg)
+    size = sizes(env, cfg.disturbance_mode)
     pro = make_sac(size.obs, size.pro_action, cfg.protagonist)
     adv = make_sac(size.adv_obs, size.adv_action, cfg.adversary_sac())
     split = lambda tree: sharding.constrain_batch(tree, mesh)  # noqa: E731
-    acting = make_acting(env, cfg, cfg.num_envs, pro.act, adv.act, split)
-    p = Parts(env=env, cfg=cfg, pro=pro, adv=adv, acting=acting, replay=make_replay(env, cfg, size, split), mesh=mesh)
+    acting = make_acting(env, cfg.disturbance_mode, cfg.num_envs, split)
+    agents = players.make_agents(env, Lineup.of(cfg), pro.act, adv.act)
+    p = Parts(env=env, cfg=cfg, pro=pro, adv=adv, acting=acting, agents=agents,
+              replay=make_replay(env, cfg, size, split), mesh=mesh)
     return Trainer(init=functools.partial(init, p), warmup=functools.partial(warmup, p),
-                   train_chunk=functools.partial(train_chunk, p), rollout=p.acting.rollout, pro=pro, adv=adv)
+                   train_chunk=functools.partial(train_chunk, p), acting=acting, agents=agents, pro=pro, adv=adv)

@@ -179,7 +179,8 @@ class Trainer(NamedTuple):
     init: Callable[[jax.Array], TrainState]  # key -> TrainState
     warmup: Callable[[TrainState], TrainState]  # random-action rollouts into the replay
     train_chunk: Callable[[TrainState], tuple[TrainState, dict]]  # -> (TrainState, metrics [iterations_per_chunk])
-    rollout: Callable[..., Rollout]  # advjax.acting.Acting.rollout of num_envs envs
+    acting: Any  # advjax.acting.Acting of num_envs envs (its rollout takes advjax.players policies)
+    agents: Any  # advjax.players.Agents: the run's policy builders
     pro: Any  # advjax.sac.SAC: the protagonist's functions
     adv: Any  # advjax.sac.SAC: the adversary's
 

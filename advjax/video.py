@@ -1,6 +1,6 @@
 """Rollout videos for evaluation: run a policy in MJX, then replay its states headless in MuJoCo's renderer.
 
-    paths = write_condition_videos("videos", env, cfg, pro_params, adv_params, obs_stats,
+    paths = write_condition_videos("videos", env, lineup, pro_params, adv_params, obs_stats,
                                    conditions=[("zero", 0.0), ("adversary", 0.8)], episodes=2, label="advsac")
 
 `record` runs `episodes` episodes with the training code's own rollout (deterministic protagonist, as in
@@ -37,7 +37,9 @@ import jax  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from advjax.acting import episode_summary, is_goal_task, make_acting  # noqa: E402
+from advjax import players  # noqa: E402
+from advjax.acting import episode_summary, make_acting  # noqa: E402
+from advjax.players import Lineup, is_goal_task  # noqa: E402
 
 
 
@@ -128,21 +130,23 @@ def capture_fn(env):
 
 
 @functools.lru_cache(maxsize=8)
-def make_recorder(env, cfg, episodes: int, adversary_deterministic: bool = False):
+def make_recorder(env, lineup: Lineup, episodes: int, adversary_deterministic: bool = False):
     """A jitted (pro_params, adv_params, obs_stats, alpha, key, source) -> (captured [T+1, B, ...], summary [B]);
-    `source` is static, alpha traced. Cached per (env, cfg, episodes, adversary_deterministic)."""
-    rollout = make_acting(env, cfg, episodes).rollout
+    `source` is static, alpha traced. Cached per (env, lineup, episodes, adversary_deterministic)."""
+    rollout = make_acting(env, lineup.mode, episodes).rollout
+    agents = players.make_agents(env, lineup)
     capture = capture_fn(env)
 
     def run(pro_params, adv_params, obs_stats, alpha, key, source):
-        r = rollout(pro_params, adv_params, obs_stats, alpha, key, source, deterministic=True,
-                            adversary_deterministic=adversary_deterministic, capture=capture)
+        pro = agents.protagonist(pro_params, obs_stats, deterministic=True)
+        adv = agents.disturbance(source, adv_params, obs_stats, adversary_deterministic)
+        r = rollout(pro, adv, alpha, key, capture=capture)
         return r.captured, episode_summary(r)
 
     return jax.jit(run, static_argnames="source")
 
 
-def record(env, cfg, pro_params, adv_params, obs_stats, alpha, source, episodes, seed=0,
+def record(env, lineup: Lineup, pro_params, adv_params, obs_stats, alpha, source, episodes, seed=0,
            adversary_deterministic=False) -> dict:
     """`episodes` evaluation episodes of one condition (disturbance `source` at amplitude `alpha`).
 
@@ -150,10 +154,10 @@ def record(env, cfg, pro_params, adv_params, obs_stats, alpha, source, episodes,
     where the task has them; index 0 is the reset state) and the per-episode results of
     `advjax.acting.episode_summary` [episodes] (return, success_once and success_final where reported).
     """
-    key = (env, cfg, int(episodes), bool(adversary_deterministic))
+    key = (env, lineup, int(episodes), bool(adversary_deterministic))
     try:
         hash(key)
-    except TypeError:  # an unhashable config: build (and compile) without the cache
+    except TypeError:  # an unhashable env: build (and compile) without the cache
         recorder = make_recorder.__wrapped__(*key)
     else:
         recorder = make_recorder(*key)
@@ -269,7 +273,7 @@ def default_fps(env) -> float:
     return round(1.0 / profile.control_dt) if profile is not None else 10
 
 
-def write_condition_videos(out_dir: str, env, cfg, pro_params, adv_params, obs_stats, conditions, episodes=2,
+def write_condition_videos(out_dir: str, env, lineup: Lineup, pro_params, adv_params, obs_stats, conditions, episodes=2,
                            label="policy", seed=0, fmt="gif", fps=None, width=320, height=240, camera=None,
                            adversary_deterministic=False, captions=True) -> list:
     """One video per condition (source, alpha) and episode: `<out_dir>/<label>_<source>_a<alpha>_ep<i>.<fmt>`.
@@ -283,7 +287,7 @@ def write_condition_videos(out_dir: str, env, cfg, pro_params, adv_params, obs_s
     fps = default_fps(env) if fps is None else fps
     paths = []
     for source, alpha in conditions:
-        traj = record(env, cfg, pro_params, adv_params, obs_stats, alpha, source, episodes, seed,
+        traj = record(env, lineup, pro_params, adv_params, obs_stats, alpha, source, episodes, seed,
                       adversary_deterministic)
         for i in range(episodes):
             frames = render(env.mj_model, episode(traj, i), width, height, camera)

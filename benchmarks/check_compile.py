@@ -100,7 +100,9 @@ def main(argv=None) -> dict:
 
         pro = runs.load_all(args.policies)[0]
         stats = runs.pair_stats(pro, pro.adversary)
-        cfg = dataclasses.replace(runs.evaluation_config(pro, pro.adversary, stats), target_alpha=cfg.target_alpha)
+        cfg = dataclasses.replace(runs.attack_config(pro, stats is not None), alpha=pro.train_alpha,
+                                  adversary=dataclasses.replace(cfg.adversary, hidden=pro.adversary.hidden),
+                                  target_alpha=cfg.target_alpha)
         call = (pro.actor_params, pro.adversary.actor_params, stats)
     env = envs.make_run_env(cfg.task, cfg.physics)
     head = {"device": device_name(), "host": platform.node(), "jax": jax.__version__, "task": cfg.task,
@@ -134,8 +136,9 @@ def main(argv=None) -> dict:
         import jax.numpy as jnp
 
         from advjax.evaluation import UNDISTURBED_ALPHA, make_evaluator
+        from advjax.players import Lineup
 
-        evaluator, a = make_evaluator(env, cfg, args.episodes), cfg.target_alpha
+        evaluator, a = make_evaluator(env, Lineup.of(cfg), args.episodes), cfg.target_alpha
         for alphas in ([a], [UNDISTURBED_ALPHA, a], [UNDISTURBED_ALPHA, a, a]):
             r = evaluator(*call, jnp.asarray(alphas, jnp.float32), jax.random.key(0), "adversary")
             probe[str(alphas)] = float(jax.device_get(r["success_once"])[alphas.index(a)].mean())

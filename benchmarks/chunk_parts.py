@@ -57,8 +57,7 @@ def main(argv=None) -> dict:
                                     config=cfg).restore(fresh)
     n_updates = cfg.updates_per_rollout
     learn = jax.jit(lambda ts, k: training.learn(parts, ts, Role.PRO, k, n_updates)[1])
-    rollout = jax.jit(lambda ts, k: parts.acting.rollout(ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats,
-                                                         ts.alpha, k, cfg.train_source).reward)
+    rollout = jax.jit(lambda ts, k: parts.acting.rollout(*training.training_players(parts, ts), ts.alpha, k).reward)
     device = jax.devices()[0]
     res = {"run_dir": args.run_dir, "device": getattr(device, "device_kind", str(device)),
            "cpu": platform.processor() or platform.machine(), "num_envs": cfg.num_envs, "updates": n_updates,

@@ -108,7 +108,9 @@ def measure_rollout(env, cfg, repeats=2):
 
     @jax.jit
     def rollout(key):
-        r = trainer.rollout(ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, alpha, key, "adversary")
+        players = (trainer.agents.protagonist(ts.pro.actor_params, ts.obs_stats),
+                   trainer.agents.adversary(ts.adv.actor_params, ts.obs_stats))
+        r = trainer.acting.rollout(*players, alpha, key)
         return jax.tree.map(lambda x: x.sum(), r.metrics)  # a small output, so no episode leaves the device
 
     compile_s, best = time_calls(lambda i: rollout(jax.random.key(i)), repeats)

@@ -28,7 +28,7 @@ def probe(path: str, episodes: int, seed: int = 0) -> dict:
     from advjax import runs
     from advjax.config import SACConfig
     from advjax.sac import make_sac
-    from advjax.acting import normalize_obs
+    from advjax.players import normalize_obs
 
     pol = runs.load(path)
     if pol.task != "DoubleArmPick":

@@ -149,7 +149,7 @@ def test_each_agent_normalises_with_statistics_of_its_own_view(runs):
 def test_normaliser_floors_std_and_clips():
     from brax.training.acme.running_statistics import NestedMeanStd
 
-    from advjax.acting import normalize_obs
+    from advjax.players import normalize_obs
 
     stats = NestedMeanStd(mean=np.array([1.0, 0.0, 0.0], np.float32), std=np.array([0.5, 1e-6, 2.0], np.float32))
     x = np.array([[2.0, 0.001, 100.0], [0.0, -1.0, -4.0]], np.float32)
@@ -161,7 +161,7 @@ def test_normaliser_floors_std_and_clips():
 def test_exports_carry_each_agents_normaliser_and_match_jax(runs, tmp_path):
     from advjax import checkpoint
     from advjax.policy import load_policy
-    from advjax.acting import normalize_obs
+    from advjax.players import normalize_obs
 
     cfg, ts, _, env, _ = runs["adv-sac"]
     tr, _ = runs["adv-sac/trainer"]

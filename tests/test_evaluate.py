@@ -352,11 +352,10 @@ def _fake_evaluator(calls):
 def _pairing(adv=None, task="PointReach", algo="adv-sac", sources=("zero", "random", "adversary")):
     import types
 
-    from advjax.config import TrainConfig
+    from advjax.players import Lineup
 
     pro = dataclasses.replace(_policy("runs/p", task, algo), actor_params="pro", env_steps=400, seed=3)
-    cfg = TrainConfig(task=task, algo=algo, alpha=0.5)
-    return reports.Pairing(pro, adv, cfg, types.SimpleNamespace(), None, False, tuple(sources))
+    return reports.Pairing(pro, adv, Lineup(), types.SimpleNamespace(), None, False, tuple(sources))
 
 
 def test_table_sweep_and_valve_reports_evaluate_their_sources_and_amplitudes():
@@ -405,7 +404,7 @@ def test_pair_drops_the_missing_adversary_and_checks_the_pairing(capsys):
     pro = _policy("runs/p", "PointReach", "sac")
     p = reports.pair(pro, None, ["zero", "random", "adversary"], False, compiled)
     assert p.sources == ("zero", "random") and "has no trained adversary" in capsys.readouterr().err
-    assert p.env == ("env", "PointReach", "fast") and p.cfg.protagonist.hidden == (16, 16)
+    assert p.env == ("env", "PointReach", "fast") and p.lineup.protagonist.hidden == (16, 16)
     greedy = dataclasses.replace(_policy("runs/a", "PointReach"), can_sample=False)
     p = reports.pair(pro, greedy, ["adversary"], False, compiled)
     assert p.adversary_deterministic and "acts deterministically" in capsys.readouterr().err
@@ -417,18 +416,23 @@ def test_pair_drops_the_missing_adversary_and_checks_the_pairing(capsys):
 
 
 def test_compiled_shares_evaluators_and_exploiters_across_training_alphas(monkeypatch):
+    from advjax.config import TrainConfig
+    from advjax.players import Lineup
+
     made = []
-    monkeypatch.setattr(reports, "make_cell_evaluator", lambda env, cfg, episodes, adversary_deterministic, workers: made.append(
-        (cfg.alpha, episodes, adversary_deterministic)) or len(made))
-    monkeypatch.setattr(reports, "Exploiter", lambda env, cfg, budget, episodes: made.append(("x", budget)) or "x")
+    monkeypatch.setattr(reports, "make_cell_evaluator", lambda env, lineup, episodes, adversary_deterministic, workers: made.append(
+        (lineup, episodes, adversary_deterministic)) or len(made))
+    monkeypatch.setattr(reports, "Exploiter", lambda env, cfg, budget, episodes: made.append(("x", cfg)) or "x")
     compiled = reports.Compiled(episodes=6)
     a, b = _pairing(), _pairing()
-    b = dataclasses.replace(b, cfg=dataclasses.replace(b.cfg, alpha=0.9))
+    b = dataclasses.replace(b, pro=dataclasses.replace(b.pro, train_alpha=0.9))
     assert compiled.evaluator(a) == compiled.evaluator(b) == 1  # alpha is the evaluator's argument
     assert compiled.evaluator(dataclasses.replace(a, adversary_deterministic=True)) == 2
-    assert made == [(0.5, 6, False), (0.5, 6, True)]
+    assert made == [(Lineup(), 6, False), (Lineup(), 6, True)]
+    assert compiled.evaluator(dataclasses.replace(a, lineup=Lineup(normalize_obs=True))) == 3  # other networks
     budget = ExploitBudget(iterations=2)
-    assert compiled.exploiter(a, budget) == compiled.exploiter(b, budget) == "x" and len(made) == 3
+    assert compiled.exploiter(a, budget) == compiled.exploiter(b, budget) == "x" and len(made) == 4
+    assert isinstance(made[-1][1], TrainConfig) and made[-1][1].task == "PointReach"
     calls = []
     fake = lambda pro, alphas, seeds, eval_seed, log: calls.append((pro, alphas, seeds, eval_seed)) or {}  # noqa: E731
     assert reports.exploitability(fake, a, [0.5, 0.8], 3, seed=7) == {}

@@ -141,7 +141,7 @@ def test_cell_program_gives_the_per_source_evaluation_and_compiles_once(tiny_run
     cells = compiled.evaluator(p)
     assert isinstance(cells, CellEvaluator)
     new = reports.table(cells, p, alphas, seed=3)
-    old = evaluate_policies(make_evaluator(p.env, p.cfg, 4), p.pro.actor_params, p.adv_params, p.stats, alphas,
+    old = evaluate_policies(make_evaluator(p.env, p.lineup, 4), p.pro.actor_params, p.adv_params, p.stats, alphas,
                             sources, seed=3)
     for source in sources:
         for metric in ("success_once", "success_final", "return", "return_std"):

@@ -120,7 +120,7 @@ def test_flat_replay_discounts_the_adversarys_window_with_its_own_gamma():
     import dataclasses
     from types import SimpleNamespace
 
-    from advjax.acting import Sizes
+    from advjax.players import Sizes
     from advjax.config import TINY_AGENT, TrainConfig
     from advjax.replay import flat_replay
     from advjax.types import Role

@@ -19,6 +19,7 @@ from advjax.evaluation import evaluate_policies, make_evaluator, make_target_che
 from advjax.policy import load_policy
 from advjax.config import SACConfig
 from advjax.config import TrainConfig
+from advjax.players import Lineup
 from advjax.population import make_population
 from advjax.training import make_trainer
 
@@ -68,12 +69,15 @@ def point_trainer():
 
 def test_rollout_alpha_zero_equals_no_disturbance_and_obs_chain(point_trainer):
     env, cfg, tr, ts = point_trainer
-    roll = jax.jit(tr.rollout, static_argnames=("source", "deterministic", "random_protagonist"))
-    args = (ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats)
-    with_adv = roll(*args, jnp.float32(0.0), jax.random.key(3), source="adversary")
-    none = roll(*args, jnp.float32(0.0), jax.random.key(3), source="zero")
+    def roll(alpha, key, source):
+        return jax.jit(lambda ts, alpha, key: tr.acting.rollout(
+            tr.agents.protagonist(ts.pro.actor_params, ts.obs_stats),
+            tr.agents.disturbance(source, ts.adv.actor_params, ts.obs_stats), alpha, key))(ts, alpha, key)
+
+    with_adv = roll(jnp.float32(0.0), jax.random.key(3), source="adversary")
+    none = roll(jnp.float32(0.0), jax.random.key(3), source="zero")
     np.testing.assert_array_equal(np.asarray(with_adv.next_obs), np.asarray(none.next_obs))
-    disturbed = roll(*args, jnp.float32(0.5), jax.random.key(3), source="adversary")
+    disturbed = roll(jnp.float32(0.5), jax.random.key(3), source="adversary")
     assert not np.allclose(np.asarray(disturbed.next_obs), np.asarray(none.next_obs))
     # Episode-synchronous: each step's obs is the previous step's true next obs, never a reset.
     np.testing.assert_array_equal(np.asarray(none.obs[1:]), np.asarray(none.next_obs[:-1]))
@@ -99,7 +103,7 @@ def test_changing_alpha_does_not_retrace_and_chunk_has_no_host_transfers(point_t
 
 def test_evaluator_vmap_over_alpha_equals_each_alpha_alone(point_trainer):
     env, cfg, tr, ts = point_trainer
-    ev = make_evaluator(env, cfg, episodes=8)
+    ev = make_evaluator(env, Lineup.of(cfg), episodes=8)
     args = (ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats)
     alphas = jnp.asarray([0.0, 0.3, 0.9])
     many = ev(*args, alphas, jax.random.key(1), "random")
@@ -280,7 +284,7 @@ def learned(tmp_path_factory):
 @pytest.mark.slow
 def test_sac_learns_point_reach_far_beyond_random(learned):
     cfg, ts, env = learned["sac"]
-    ev = make_evaluator(env, cfg, episodes=64)
+    ev = make_evaluator(env, Lineup.of(cfg), episodes=64)
     res = evaluate_policies(ev, ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, [0.0], ["zero"])
     untrained = jax.jit(make_trainer(env, cfg).init)(jax.random.key(5))
     base = evaluate_policies(ev, untrained.pro.actor_params, untrained.adv.actor_params, ts.obs_stats, [0.0],
@@ -295,8 +299,8 @@ def test_sac_learns_point_reach_far_beyond_random(learned):
 def test_trained_adversary_hurts_more_than_noise_of_same_alpha(learned):
     cfg, ts, env = learned["adv-sac"]
     args = (ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, [0.5])
-    sampled = evaluate_policies(make_evaluator(env, cfg, episodes=64), *args, ["zero", "random", "adversary"])
-    greedy = evaluate_policies(make_evaluator(env, cfg, episodes=64, adversary_deterministic=True), *args,
+    sampled = evaluate_policies(make_evaluator(env, Lineup.of(cfg), episodes=64), *args, ["zero", "random", "adversary"])
+    greedy = evaluate_policies(make_evaluator(env, Lineup.of(cfg), episodes=64, adversary_deterministic=True), *args,
                                ["adversary"])
     clean, noise, adv = (sampled[s]["return"][0] for s in ("zero", "random", "adversary"))
     adv_greedy = greedy["adversary"]["return"][0]
@@ -344,7 +348,7 @@ def test_target_check_is_evaluate_py_measurement_and_vmaps_over_members(learned)
     cfg = dataclasses.replace(cfg, target_alpha=0.5)
     got = jax.device_get(make_target_check(env, cfg, episodes=16)(ts.pro.actor_params, ts.adv.actor_params,
                                                                    ts.obs_stats))
-    want = evaluate_policies(make_evaluator(env, cfg, episodes=16), ts.pro.actor_params, ts.adv.actor_params,
+    want = evaluate_policies(make_evaluator(env, Lineup.of(cfg), episodes=16), ts.pro.actor_params, ts.adv.actor_params,
                              ts.obs_stats, [0.05, 0.5], ["random", "adversary"])
     assert got["undisturbed"] == pytest.approx(want["random"]["success_once"][0])
     assert got["noise"] == pytest.approx(want["random"]["success_once"][1])

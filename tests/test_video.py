@@ -14,6 +14,7 @@ import envs
 from advjax import video
 from advjax.config import SACConfig
 from advjax.config import TrainConfig
+from advjax.players import Lineup
 from advjax.training import make_trainer
 
 TINY_SAC = SACConfig(hidden=(16, 16), critic_hidden=(16, 16), batch_size=16)
@@ -25,16 +26,19 @@ def tiny_config(task, **kw):
     return TrainConfig(task=task, num_envs=2, buffer_capacity=64, protagonist=TINY_SAC, adversary=TINY_SAC, **kw)
 
 
-# ---- training.rollout(capture=...) on the pure-JAX toy task (cheap to compile) ---------------------------------
+# ---- acting.rollout(capture=...) on the pure-JAX toy task (cheap to compile) ---------------------------------
 def test_rollout_capture_stacks_reset_then_every_step_and_defaults_to_none():
     env = envs.make("PointReach")
     cfg = tiny_config("PointReach")
     tr = make_trainer(env, cfg)
     ts = tr.init(jax.random.key(0))
-    args = (ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats, jnp.float32(0.5), jax.random.key(1))
     capture = lambda s: {"obs": s.obs, "step": s.step_count}  # noqa: E731
-    # One compile for both: the existing call and the capturing one.
-    plain, roll = jax.jit(lambda *a: (tr.rollout(*a, "random"), tr.rollout(*a, "random", capture=capture)))(*args)
+
+    def both(ts, alpha, key):  # one compile for both: the plain call and the capturing one
+        pro, noise = tr.agents.protagonist(ts.pro.actor_params, ts.obs_stats), tr.agents.disturbance("random")
+        return tr.acting.rollout(pro, noise, alpha, key), tr.acting.rollout(pro, noise, alpha, key, capture=capture)
+
+    plain, roll = jax.jit(both)(ts, jnp.float32(0.5), jax.random.key(1))
     assert plain.captured is None
     steps = env.episode_length
     assert roll.captured["obs"].shape == (steps + 1, cfg.num_envs, env.observation_size)
@@ -55,7 +59,7 @@ def dclaw():
     ts = tr.init(jax.random.key(0))
     params = (ts.pro.actor_params, ts.adv.actor_params, ts.obs_stats)
     # No disturbance: the deterministic protagonist alone, so the episode can be replayed by hand below.
-    traj = video.record(env, cfg, *params, 0.0, "zero", episodes=2, seed=3)
+    traj = video.record(env, Lineup.of(cfg), *params, 0.0, "zero", episodes=2, seed=3)
     return env, cfg, tr, params, traj
 
 
@@ -134,7 +138,7 @@ def test_mp4_without_ffmpeg_is_a_clear_error(dclaw, tmp_path, monkeypatch):
     with pytest.raises(RuntimeError, match=r"ffmpeg.*\.gif.*install ffmpeg"):
         video.write_video(frames, str(tmp_path / "ep.mp4"))
     with pytest.raises(RuntimeError, match="ffmpeg"):  # before any rollout
-        video.write_condition_videos(str(tmp_path), env, cfg, *params, [("zero", 0.0)], fmt="mp4")
+        video.write_condition_videos(str(tmp_path), env, Lineup.of(cfg), *params, [("zero", 0.0)], fmt="mp4")
     assert not list(tmp_path.iterdir())
 
 
@@ -170,7 +174,7 @@ def test_mp4_with_ffmpeg(tmp_path):
 @pytest.mark.slow
 def test_condition_videos_names_and_contents(dclaw, tmp_path):
     env, cfg, _, params, traj = dclaw
-    paths = video.write_condition_videos(str(tmp_path), env, cfg, *params, [("zero", 0.0), ("zero", 0.8)],
+    paths = video.write_condition_videos(str(tmp_path), env, Lineup.of(cfg), *params, [("zero", 0.0), ("zero", 0.8)],
                                          episodes=2, label="sac", seed=3, width=W, height=H)
     names = [os.path.basename(p) for p in paths]
     assert names == ["sac_zero_a0_ep0.gif", "sac_zero_a0_ep1.gif", "sac_zero_a0.8_ep0.gif", "sac_zero_a0.8_ep1.gif"]
