@@ -3,10 +3,10 @@
 The paper's Algorithm 1: each iteration runs M episodes in which only the protagonist learns (the adversary
 acts, frozen), then N episodes in which only the adversary learns (the protagonist frozen). Here an episode
 batch is `num_envs` episodes stepped together (all envs reset together with fresh keys, then
-`episode_length` steps), a phase is a `lax.scan` over such rollouts each followed by gradient updates, and a
-chunk of training is a `lax.scan` over iterations. The two phases of an iteration run as one scan whose scanned
-flag picks the learning agent (a conditional), so the physics compiles once per chunk, not once per phase.
-The host calls `train_chunk` repeatedly and logs, evaluates and checkpoints between calls.
+`episode_length` steps), an iteration is one `lax.scan` over its rollouts, each followed by gradient updates
+(whose, its Plan says: see Schedules), and a chunk of training is a `lax.scan` over iterations. The rollout is
+traced once, whatever the schedule, so the physics compiles once per chunk, not once per phase. The host calls
+`train_chunk` repeatedly and logs, evaluates and checkpoints between calls.
 
 Adversary objectives (`adversary_objective`):
   * "consistent" (default): the adversary is a standard SAC agent on r_adv = -r. Its critic learns its own
@@ -17,14 +17,26 @@ Adversary objectives (`adversary_objective`):
     T log pi + min(Q1, Q2). This mixes signs (the critic counts the adversary's entropy as reward for the protagonist while the actor
     minimises it, and min over twin critics is the optimistic choice for a minimiser); kept for comparison.
 
-Schedules (`schedule`):
-  * "alternating" (default): Algorithm 1 as above.
-  * "simultaneous": every rollout is followed by `updates_per_rollout` updates of the protagonist and then as
-    many of the adversary (what the paper's code did for the two-robot task). An iteration is `pro_rollouts`
-    such rollouts; `adv_rollouts` is unused, and both agents' env-step counters count every rollout.
+Schedules (`schedule`) as plans: a schedule is a function of the config to a `Plan`, host data built once per run
+(PLANS, make_plan), one row per rollout of an iteration, in order, and per agent a bool column: whether that
+agent updates (`updates_per_rollout` updates) after that rollout; where both do, the protagonist updates first.
+An agent's env-step counter counts the rollouts after which it learns, and its metrics ("pro/...", "adv/...";
+only an agent that learns in some row has them) are the means over those rollouts, its phase. Every plan runs
+through the same code: an iteration is one scan over the plan's rows, each `rollout_and_learn(p, ts, row)`.
+Where the plan has several kinds of row, the updates after a rollout are one conditional over them chosen by
+the scanned row (the idle agent's losses zero); a column that is constant is static, so an agent that never
+learns is never traced and one that always learns needs no conditional. A new schedule is a new plan function
+(or a Plan passed to `make_trainer`), not a new path through the chunk.
+  * "alternating" (default): Algorithm 1 as above, `pro_rollouts` rows where the protagonist learns, then
+    `adv_rollouts` rows where the adversary does.
+  * "simultaneous": `pro_rollouts` rows after each of which the protagonist, then the adversary, learns (what
+    the paper's code did for the two-robot task); `adv_rollouts` is unused, and both agents' env-step counters
+    count every rollout.
+  * normal SAC (or an adversary that does not learn): the same plans with the adversary's column all false
+    (alternating: no adversary rows).
 
-Interleaved updates (`update_every` = k > 0, either schedule): a rollout's T steps run in bursts of k; after
-each burst its transitions are stored and the learning agent(s) take updates_per_rollout * k / T updates, so
+Interleaved updates (`update_every` = k > 0, any plan): a rollout's T steps run in bursts of k; after
+each burst its transitions are stored and the row's learning agent(s) take updates_per_rollout * k / T updates, so
 later steps of the episode act with the updated policies. Episodes stay whole, so phases still end at episode
 ends, and the env keys are those of the un-interleaved rollout.
 
@@ -40,7 +52,7 @@ observations (the env's `split_goal` / `join_goal` define its layout) and the sa
 relabelled) goal back. Only one-step targets; episodes only truncate, so every transition bootstraps.
 
 Normal SAC (`algo="sac"`) is the same code with the adversary's action fixed to zero (alpha has no effect)
-and no adversary phase, so the protagonist gets the same number of episodes and updates as in Adv-SAC.
+and a plan without adversary rows, so the protagonist gets the same number of episodes and updates as in Adv-SAC.
 """
 
 
@@ -51,6 +63,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from advjax import sharding
 from advjax import players
@@ -60,6 +73,102 @@ from advjax.players import Agents, Lineup, is_goal_task, sizes
 from advjax.replay import make_replay
 from advjax.sac import SAC, make_sac, mean_metrics
 from advjax.types import Replay, Role, Rollout, Schedule, Source, Trainer, TrainState
+
+
+AGENTS = (Role.PRO, Role.ADV)  # a plan's columns, and the order in which agents learning after one rollout update
+
+
+class Plan(NamedTuple):
+    """Who learns after each rollout of an iteration: one row per rollout, in order, and per agent a column, true
+    where that agent updates after that rollout (both: the protagonist first). Host data (numpy), static to the
+    compiled chunk, which is one scan over the rows (run_plan); an agent's phase, whose rollouts its metrics
+    average, is the rows where it learns. A schedule is a function of the config to a Plan (PLANS)."""
+
+    pro: np.ndarray  # [rollouts] bool: the protagonist updates after that rollout
+    adv: np.ndarray  # [rollouts] bool: the adversary does
+
+    @classmethod
+    def of(cls, pro, adv) -> "Plan":
+        pro, adv = (np.array(c, bool).reshape(-1) for c in (pro, adv))
+        if pro.shape != adv.shape:
+            raise ValueError(f"a plan's columns must have one entry per rollout, got {pro.size} and {adv.size}")
+        for c in (pro, adv):
+            c.setflags(write=False)
+        return cls(pro=pro, adv=adv)
+
+    @property
+    def rollouts(self) -> int:
+        return int(self.pro.size)
+
+    def column(self, who: Role) -> np.ndarray:
+        return self.pro if who == Role.PRO else self.adv
+
+    def rows(self, who: Role) -> np.ndarray:
+        """The rows where `who` learns: its phase."""
+        return np.flatnonzero(self.column(who))
+
+    @property
+    def kinds(self) -> tuple[tuple[bool, bool], ...]:
+        """The distinct rows, (protagonist, adversary) flags, in order of first appearance."""
+        return tuple(dict.fromkeys(zip(self.pro.tolist(), self.adv.tolist())))
+
+    def scanned(self):
+        """(xs, row): what the chunk scans over the rows (None where nothing varies) and the function of one
+        row's slice of it to that row's Row. An agent's flag is static (a Python bool) where its column is
+        constant, so an agent that never learns is not traced and one that always does costs no conditional."""
+        kinds, xs, fixed = self.kinds, {}, {}
+        for who in AGENTS:
+            col = self.column(who)
+            if col.all() or not col.any():
+                fixed[who] = bool(col[0]) if col.size else False
+            else:
+                xs[who] = jnp.asarray(col)
+        if len(kinds) > 1:
+            which = np.asarray([kinds.index(k) for k in zip(self.pro.tolist(), self.adv.tolist())])
+            xs["which"] = jnp.asarray(which == 1) if len(kinds) == 2 else jnp.asarray(which, jnp.int32)
+
+        def row(x) -> Row:
+            x = x or {}
+            flag = {who: fixed[who] if who in fixed else x[who] for who in AGENTS}
+            return Row(pro=flag[Role.PRO], adv=flag[Role.ADV], kinds=kinds, which=x.get("which"))
+
+        return (xs or None), row
+
+
+class Row(NamedTuple):
+    """One plan row as the chunk traces it: each agent's flag a Python bool where its column is constant, else
+    a traced bool; `kinds` the plan's distinct rows and `which` the traced index of this one among them
+    (a bool where there are two), None where there is one."""
+
+    pro: Any
+    adv: Any
+    kinds: tuple
+    which: Any = None
+
+    def trained(self) -> tuple[bool, bool]:
+        """Whether each agent learns in some row of the plan."""
+        return tuple(any(k[i] for k in self.kinds) for i in range(len(AGENTS)))
+
+
+def alternating_plan(cfg: TrainConfig) -> Plan:
+    """Algorithm 1: pro_rollouts rows where the protagonist learns, then adv_rollouts where the adversary does
+    (none where it does not learn: normal SAC)."""
+    n_pro, n_adv = cfg.pro_rollouts, cfg.adv_rollouts if cfg.learns_adversary else 0
+    adv = np.arange(n_pro + n_adv) >= n_pro
+    return Plan.of(pro=~adv, adv=adv)
+
+
+def simultaneous_plan(cfg: TrainConfig) -> Plan:
+    """pro_rollouts rows after each of which the protagonist, then the adversary (where it learns), updates."""
+    return Plan.of(pro=np.ones(cfg.pro_rollouts, bool), adv=np.full(cfg.pro_rollouts, cfg.learns_adversary))
+
+
+PLANS = {Schedule.ALTERNATING: alternating_plan, Schedule.SIMULTANEOUS: simultaneous_plan}
+
+
+def make_plan(cfg: TrainConfig) -> Plan:
+    """The plan of cfg.schedule."""
+    return PLANS[cfg.schedule](cfg)
 
 
 def her_episode_slots(env, cfg: TrainConfig) -> int:
@@ -79,9 +188,9 @@ def check_interleaving(env, cfg: TrainConfig, goal_task: bool) -> None:
                          f"{cfg.task} with n_step {cfg.n_step}; use update_every 0")
 
 
-def check_run(env, cfg: TrainConfig, mesh):
-    """Raises ValueError where `cfg` does not fit `env` or the mesh; returns the mesh, or None when the run is
-    the single-device program."""
+def check_run(env, cfg: TrainConfig, mesh, plan: Plan):
+    """Raises ValueError where `cfg` (and its plan) does not fit `env` or the mesh; returns the mesh, or None
+    when the run is the single-device program."""
     goal_task = is_goal_task(env)
     if goal_task and cfg.n_step > 1:
         raise ValueError(f"n_step {cfg.n_step} is not supported with HER (goal-conditioned {cfg.task}); use 1")
@@ -93,7 +202,7 @@ def check_run(env, cfg: TrainConfig, mesh):
         sharding.check_divisible("HER episode slots", her_episode_slots(env, cfg), mesh)
     else:
         sharding.check_divisible("buffer_capacity", cfg.buffer_capacity, mesh)
-    for who, used in (("protagonist", cfg.pro_rollouts > 0), ("adversary", cfg.learns_adversary)):
+    for who, used in (("protagonist", plan.pro.any()), ("adversary", plan.adv.any())):
         if used:
             sharding.check_divisible(f"{who} batch_size", getattr(cfg, who).batch_size, mesh)
     return mesh
@@ -110,6 +219,7 @@ class Parts(NamedTuple):
     agents: Agents  # the policies of both agents
     replay: Replay
     mesh: Any  # None: one device
+    plan: Plan  # who learns after each rollout of an iteration
 
     def split(self, tree):
         return sharding.constrain_batch(tree, self.mesh)
@@ -164,38 +274,41 @@ def learn(p: Parts, ts: TrainState, learner: Role, key: jax.Array, n_updates: in
     return (ts.replace(pro=agent) if learner == Role.PRO else ts.replace(adv=agent)), metrics
 
 
-def learn_step(p: Parts, ts: TrainState, learner, key: jax.Array, n_updates: int):
-    """n_updates of `learner` (Role.BOTH: the protagonist, then the adversary): (ts, losses of each agent that
-    learned, by role). `learner` may also be a traced bool, true for the adversary: both agents' updates are
-    then one conditional chosen at run time, with the idle agent's losses zero, so that one program (and one
-    copy of the physics before it) serves both phases of Algorithm 1."""
-    if not isinstance(learner, Role):
-        return learn_either(p, ts, learner, key, n_updates)
-    if learner != Role.BOTH:
-        ts, losses = learn(p, ts, learner, key, n_updates)
-        return ts, {learner: losses}
-    k_pro, k_adv = jax.random.split(key)
-    ts, pro_losses = learn(p, ts, Role.PRO, k_pro, n_updates)
-    ts, adv_losses = learn(p, ts, Role.ADV, k_adv, n_updates)
-    return ts, {Role.PRO: pro_losses, Role.ADV: adv_losses}
+def learn_kind(p: Parts, ts: TrainState, kind: tuple[bool, bool], trained: tuple[bool, bool], key: jax.Array,
+               n_updates: int):
+    """n_updates of each agent that learns in `kind` (its (protagonist, adversary) flags; both: the protagonist,
+    then the adversary, on the two halves of the key): (ts, {Role.PRO: .., Role.ADV: ..}), an agent's losses
+    zero where it is idle here but `trained` (it learns in another row of the plan), empty where it is not."""
+    if all(kind):
+        k_pro, k_adv = jax.random.split(key)
+        ts, pro_losses = learn(p, ts, Role.PRO, k_pro, n_updates)
+        ts, adv_losses = learn(p, ts, Role.ADV, k_adv, n_updates)
+        return ts, {Role.PRO: pro_losses, Role.ADV: adv_losses}
+    before, losses = ts, {}
+    for who, learns in zip(AGENTS, kind):
+        if learns:
+            ts, losses[who] = learn(p, ts, who, key, n_updates)
+    for who, learns, trains in zip(AGENTS, kind, trained):
+        if not learns:
+            shape = jax.eval_shape(lambda who=who: learn(p, before, who, key, n_updates)[1]) if trains else {}
+            losses[who] = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shape)
+    return ts, losses
 
 
-def learn_either(p: Parts, ts: TrainState, is_adv: jax.Array, key: jax.Array, n_updates: int):
-    """learn() of the adversary where `is_adv`, else of the protagonist: (ts, {Role.PRO: .., Role.ADV: ..}), the
-    losses of the agent that did not learn zero."""
-    shapes = {r: jax.eval_shape(lambda r=r: learn(p, ts, r, key, n_updates)[1]) for r in (Role.PRO, Role.ADV)}
-
-    def branch(learner: Role):
-        def run():
-            ts_out, losses = learn(p, ts, learner, key, n_updates)
-            idle = Role.ADV if learner == Role.PRO else Role.PRO
-            return ts_out, {learner: losses, idle: jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes[idle])}
-        return run
-
-    return jax.lax.cond(is_adv, branch(Role.ADV), branch(Role.PRO))
+def learn_step(p: Parts, ts: TrainState, row: Row, key: jax.Array, n_updates: int):
+    """learn_kind() of the plan row `row`. Where the plan has several kinds of row, the agents' updates are one
+    conditional over them chosen at run time (row.which), so that one program, and one copy of the physics
+    before it, serves every row (both phases of Algorithm 1); where it has one, only its learners are traced."""
+    trained = row.trained()
+    branches = [functools.partial(learn_kind, p, ts, kind, trained, key, n_updates) for kind in row.kinds]
+    if row.which is None:
+        return branches[0]()
+    if len(branches) == 2:
+        return jax.lax.cond(row.which, branches[1], branches[0])
+    return jax.lax.switch(row.which, branches)
 
 
-def interleaved(p: Parts, ts: TrainState, learner, k_roll: jax.Array, k_learn: jax.Array):
+def interleaved(p: Parts, ts: TrainState, row: Row, k_roll: jax.Array, k_learn: jax.Array):
     """One rollout in bursts of update_every steps, each stored and followed by its share of the updates;
     the same env keys as a whole rollout. (ts, the whole Rollout, losses averaged over the bursts)."""
     cfg, T = p.cfg, p.env.episode_length
@@ -207,7 +320,7 @@ def interleaved(p: Parts, ts: TrainState, learner, k_roll: jax.Array, k_learn: j
         ts, states = carry
         keys, k = xs
         states, r = p.acting.steps(states, keys, *training_players(p, ts), ts.alpha)
-        ts, losses = learn_step(p, store(p, ts, r), learner, k, cfg.updates_per_rollout // bursts)
+        ts, losses = learn_step(p, store(p, ts, r), row, k, cfg.updates_per_rollout // bursts)
         return (ts, states), (r, losses)
 
     (ts, _), (r, losses) = jax.lax.scan(burst, (ts, p.acting.reset(k_reset)),
@@ -216,73 +329,81 @@ def interleaved(p: Parts, ts: TrainState, learner, k_roll: jax.Array, k_learn: j
     return ts, jax.tree.map(lambda x: x.reshape(T, *x.shape[2:]), r), {w: mean_metrics(m) for w, m in losses.items()}
 
 
-def rollout_and_learn(p: Parts, ts: TrainState, learner):
-    """One rollout of the training disturbance, stored, and the learning agent(s)' updates: (ts, metrics).
-    `learner` a traced bool (learn_step's, true for the adversary): metrics {"rollout": the rollout's summary,
-    Role.PRO: .., Role.ADV: ..} with the idle agent's losses zero."""
+def counted(counter: jax.Array, learns, steps: int) -> jax.Array:
+    """An agent's env-step counter after a rollout of `steps` steps, counted where the agent learns after it."""
+    if learns is True:
+        return counter + steps
+    if learns is False:
+        return counter
+    return counter + jnp.where(learns, steps, 0)
+
+
+def rollout_and_learn(p: Parts, ts: TrainState, row: Row):
+    """One rollout of the training disturbance, stored, and the updates of the agent(s) that learn in the plan
+    row `row`, whose env-step counters count the rollout: (ts, {"rollout": the rollout's summary, Role.PRO: the
+    protagonist's losses, Role.ADV: the adversary's}), the same structure for every row of a plan (learn_kind's
+    losses: zero where the agent is idle in this row, empty where it learns in no row)."""
     cfg = p.cfg
     key, k_roll, k_learn = jax.random.split(ts.key, 3)
     ts = ts.replace(key=key)
     if cfg.update_every:
-        ts, r, losses = interleaved(p, ts, learner, k_roll, k_learn)
+        ts, r, losses = interleaved(p, ts, row, k_roll, k_learn)
     else:
         r = p.acting.rollout(*training_players(p, ts), ts.alpha, k_roll)
-        ts, losses = learn_step(p, store(p, ts, r), learner, k_learn, cfg.updates_per_rollout)
+        ts, losses = learn_step(p, store(p, ts, r), row, k_learn, cfg.updates_per_rollout)
     steps = r.reward.shape[0] * r.reward.shape[1]
     summary = jax.tree.map(jnp.mean, episode_summary(r))
-    if not isinstance(learner, Role):
-        ts = ts.replace(pro_env_steps=ts.pro_env_steps + jnp.where(learner, 0, steps),
-                        adv_env_steps=ts.adv_env_steps + jnp.where(learner, steps, 0))
-        return ts, {"rollout": summary, **losses}
-    if learner == Role.BOTH:  # simultaneous schedule: both agents' counters count the rollout
-        ts = ts.replace(pro_env_steps=ts.pro_env_steps + steps, adv_env_steps=ts.adv_env_steps + steps)
-        return ts, {f"{who}/{k}": v for who in (Role.PRO, Role.ADV) for k, v in {**summary, **losses[who]}.items()}
-    if learner == Role.PRO:
-        ts = ts.replace(pro_env_steps=ts.pro_env_steps + steps)
-    else:
-        ts = ts.replace(adv_env_steps=ts.adv_env_steps + steps)
-    return ts, {**summary, **losses[learner]}
+    ts = ts.replace(pro_env_steps=counted(ts.pro_env_steps, row.pro, steps),
+                    adv_env_steps=counted(ts.adv_env_steps, row.adv, steps))
+    return ts, {"rollout": summary, **losses}
+
+
+def phase_rows(x: jax.Array, rows: np.ndarray):
+    """The entries `rows` (host indices, ascending) of x's leading axis: all of x, a slice where contiguous."""
+    if rows.size == x.shape[0]:
+        return x
+    if rows[-1] - rows[0] + 1 == rows.size:
+        return x[int(rows[0]):int(rows[-1]) + 1]
+    return x[rows]
+
+
+def run_plan(p: Parts, ts: TrainState, plan: Plan):
+    """The plan's rollouts as one scan over its rows (one copy of the rollout and the replay, whatever the
+    plan): (ts, {role: its metrics}) for each agent that learns in some row, its metrics (the rollout summaries
+    and its losses) the mean over the rows where it learns, i.e. over its phase."""
+    if not plan.rollouts:
+        return ts, {}
+    xs, row = plan.scanned()
+    ts, m = jax.lax.scan(lambda s, x: rollout_and_learn(p, s, row(x)), ts, xs, length=plan.rollouts)
+    metrics = {}
+    for who in AGENTS:
+        rows = plan.rows(who)
+        if rows.size:
+            metrics[who] = mean_metrics(jax.tree.map(lambda x: phase_rows(x, rows), {**m["rollout"], **m[who]}))
+    return ts, metrics
 
 
 def phase(p: Parts, ts: TrainState, learner: Role, n_rollouts: int):
-    ts, m = jax.lax.scan(lambda s, _: rollout_and_learn(p, s, learner), ts, None, length=n_rollouts)
-    return ts, mean_metrics(m)
+    """n_rollouts rollouts after each of which `learner` (Role.PRO or Role.ADV) learns, run alone: a plan of one
+    phase. (ts, its metrics, unprefixed)."""
+    ts, m = run_plan(p, ts, Plan.of(pro=np.full(n_rollouts, learner == Role.PRO),
+                                    adv=np.full(n_rollouts, learner == Role.ADV)))
+    return ts, m[learner]
 
 
 def both_phases(p: Parts, ts: TrainState):
-    """Algorithm 1's protagonist phase then its adversary phase as one scan over their pro_rollouts +
-    adv_rollouts rollouts, the learner a scanned flag: the rollout and the replay compile once, not once per
-    phase. (ts, {Role.PRO: the protagonist phase's metrics, Role.ADV: the adversary phase's}), each the mean
-    over its own rollouts, as two phase() calls give."""
-    n_pro, n_adv = p.cfg.pro_rollouts, p.cfg.adv_rollouts
-    ts, m = jax.lax.scan(lambda s, is_adv: rollout_and_learn(p, s, is_adv), ts, jnp.arange(n_pro + n_adv) >= n_pro)
-    rows = {Role.PRO: slice(0, n_pro), Role.ADV: slice(n_pro, n_pro + n_adv)}
-    return ts, {who: mean_metrics(jax.tree.map(lambda x: x[rows[who]], {**m["rollout"], **m[who]})) for who in rows}
-
-
-def prefixed(who: Role, metrics: dict) -> dict:
-    return {f"{who}/{k}": v for k, v in metrics.items()}
+    """Algorithm 1's protagonist phase then its adversary phase (alternating_plan) as one scan: (ts,
+    {Role.PRO: the protagonist phase's metrics, Role.ADV: the adversary phase's}), each the mean over its own
+    rollouts, as two phase() calls give."""
+    return run_plan(p, ts, alternating_plan(p.cfg))
 
 
 def iteration(p: Parts, ts: TrainState, _=None):
-    """One iteration of the schedule: Algorithm 1's protagonist phase then adversary phase, or the simultaneous
-    schedule's rollouts after each of which both agents learn."""
-    cfg, metrics = p.cfg, {}
-    if cfg.schedule == Schedule.SIMULTANEOUS:
-        if cfg.pro_rollouts:
-            ts, m = phase(p, ts, Role.BOTH if cfg.learns_adversary else Role.PRO, cfg.pro_rollouts)
-            metrics.update(m if cfg.learns_adversary else prefixed(Role.PRO, m))
-    else:
-        if cfg.pro_rollouts and cfg.learns_adversary and cfg.adv_rollouts:
-            ts, m = both_phases(p, ts)
-            metrics.update({**prefixed(Role.PRO, m[Role.PRO]), **prefixed(Role.ADV, m[Role.ADV])})
-        else:
-            if cfg.pro_rollouts:
-                ts, m = phase(p, ts, Role.PRO, cfg.pro_rollouts)
-                metrics.update(prefixed(Role.PRO, m))
-            if cfg.learns_adversary:
-                ts, m = phase(p, ts, Role.ADV, cfg.adv_rollouts)
-                metrics.update(prefixed(Role.ADV, m))
+    """One iteration of the run's plan (p.plan): its rollouts, each followed by its row's updates, then each
+    agent's metrics under its prefix ("pro/...", "adv/..."; only an agent that learns in some row), and the
+    iteration and env-step counts."""
+    ts, by_role = run_plan(p, ts, p.plan)
+    metrics = {f"{who}/{k}": v for who, m in by_role.items() for k, v in m.items()}
     ts = ts.replace(iteration=ts.iteration + 1)
     metrics.update(iteration=ts.iteration, env_steps=ts.env_steps)
     return ts, metrics
@@ -306,14 +427,18 @@ def warmup(p: Parts, ts: TrainState) -> TrainState:
     return ts
 
 
-def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
+def make_trainer(env, cfg: TrainConfig, mesh=None, plan: Plan | None = None) -> Trainer:
     """Builds the pure functions of a run on `env` (an advjax env object).
+
+    `plan` (default make_plan(cfg), the plan of cfg.schedule) says who learns after each rollout of an
+    iteration.
 
     `mesh` (advjax.sharding.make_mesh) spreads the run over its devices: env states, stored rows, the replay
     buffer's rows and every sampled batch are split along their leading axis, the rest is replicated. None
     (or a one-device mesh) is the single-device program.
     """
-    mesh = check_run(env, cfg, mesh)
+    plan = make_plan(cfg) if plan is None else plan
+    mesh = check_run(env, cfg, mesh, plan)
     size = sizes(env, cfg.disturbance_mode)
     pro = make_sac(size.obs, size.pro_action, cfg.protagonist)
     adv = make_sac(size.adv_obs, size.adv_action, cfg.adversary_sac())
@@ -321,6 +446,6 @@ def make_trainer(env, cfg: TrainConfig, mesh=None) -> Trainer:
     acting = make_acting(env, cfg.disturbance_mode, cfg.num_envs, split)
     agents = players.make_agents(env, Lineup.of(cfg), pro.act, adv.act)
     p = Parts(env=env, cfg=cfg, pro=pro, adv=adv, acting=acting, agents=agents,
-              replay=make_replay(env, cfg, size, split), mesh=mesh)
+              replay=make_replay(env, cfg, size, split), mesh=mesh, plan=plan)
     return Trainer(init=functools.partial(init, p), warmup=functools.partial(warmup, p),
                    train_chunk=functools.partial(train_chunk, p), acting=acting, agents=agents, pro=pro, adv=adv)
