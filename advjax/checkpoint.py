@@ -24,7 +24,7 @@ from flax import serialization
 
 from advjax.files import replace_file
 from advjax.policy import export_policy
-from advjax.cli import UsageError
+from advjax.errors import DataError, InputError
 from advjax.config import SACConfig, TrainConfig
 from advjax.players import NORM_CLIP
 from advjax.types import TrainState
@@ -85,7 +85,7 @@ def trim_metrics(path: str, iteration: int) -> None:
         except json.JSONDecodeError as e:
             if n == len(lines):
                 continue
-            raise ValueError(f"{path} line {n} is not a metrics row ({e}); delete that line and resume again") from None
+            raise DataError(f"{path} line {n} is not a metrics row ({e}); delete that line and resume again") from None
         if row.get("iteration", 0) <= iteration:
             keep.append(line)
     if len(keep) != len(lines):
@@ -93,17 +93,17 @@ def trim_metrics(path: str, iteration: int) -> None:
 
 
 def read_config(run_dir: str) -> tuple[TrainConfig, dict]:
-    """(config, options) of config.json; a UsageError where there is none (not a run: exit 2), a ValueError
+    """(config, options) of config.json; a InputError where there is none (not a run: exit 2), a ValueError
     where it is corrupt (exit 1)."""
     path = os.path.join(run_dir, "config.json")
     if not os.path.exists(path):
-        raise UsageError(f"{run_dir} is not a run directory (no config.json); pass the --out of a train.py run")
+        raise InputError(f"{run_dir} is not a run directory (no config.json); pass the --out of a train.py run")
     try:
         with open(path) as f:
             raw = json.load(f)
         return config_from_dict(raw["config"]), raw.get("options", {})
     except (ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{path} is corrupt or from another version ({type(e).__name__}: {e})") from None
+        raise DataError(f"{path} is corrupt or from another version ({type(e).__name__}: {e})") from None
 
 
 def incompatible_fields(saved: TrainConfig, requested: TrainConfig) -> list[str]:
@@ -214,7 +214,7 @@ def check_saved_step(run_dir: str, step: int) -> None:
             return
     older = [s for s in _saved_steps(run_dir) if s < step]
     then = f"a resume then starts from checkpoint {max(older)}" if older else "a resume then trains from the start"
-    raise ValueError(f"checkpoint {step} is corrupt: {problem}; remove {folder} ({then})")
+    raise DataError(f"checkpoint {step} is corrupt: {problem}; remove {folder} ({then})")
 
 
 def _saved_steps(run_dir: str) -> list[int]:
@@ -292,7 +292,7 @@ class Checkpoints:
         if differ:
             shown = "; ".join(f"{k}: {_short(was)} there, {_short(ours)} here" for k, was, ours in differ[:3])
             more = f" and {len(differ) - 3} more" if len(differ) > 3 else ""
-            raise ValueError(f"checkpoint {step} was made by another config ({shown}{more}); use it from the run "
+            raise DataError(f"checkpoint {step} was made by another config ({shown}{more}); use it from the run "
                              f"directory that made it, or train afresh into a new --out")
 
     def _restore(self, step: int, target: dict) -> dict:

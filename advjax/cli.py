@@ -26,7 +26,7 @@ from comment, default and field.
 the `#` comment lines directly above it; a field with neither shares the comment lines above the group of
 fields it directly follows.
 
-`UsageError`: bad input, for a CLI to report as one line `error: ...` with exit status 2; `check_amplitudes(values,
+`UsageError` (advjax.errors.InputError): bad input, reported as one line `error: ...` with exit status 2; `check_amplitudes(values,
 flag)` raises one for a disturbance amplitude out of range, `check_writable_dir(path, flag)` for a directory that
 cannot be made. `Parser`: an ArgumentParser whose own errors (a missing argument, a value its type refuses) are
 one line with exit status 2 as well, not the usage block. `comma_items(text)`: the items of a comma-separated
@@ -49,14 +49,15 @@ import types as pytypes
 import typing
 from typing import Any, Callable
 
+from advjax.errors import InputError
 from advjax.types import alpha_problem
 
 HELP = "{comment} (default: {default})"  # the help of a flag: the field's comment and its default
 _GIVEN = "_given_flags"  # the Namespace attribute that records which dests were given on the command line
 
 
-class UsageError(Exception):
-    """Bad input: reported as one line, exit status 2."""
+# Bad input, reported as one line with exit status 2: the library's InputError, which the tools raise too.
+UsageError = InputError
 
 
 class Parser(argparse.ArgumentParser):
@@ -103,7 +104,8 @@ def check_amplitudes(values, flag: str) -> None:
 
 def exit_status(body: Callable[[], Any], interrupted: str | Callable[[], str] = "interrupted") -> int:
     """Runs a command-line tool's `body()` and returns its exit status: 0; 2 with a one-line `error: ...` for a
-    UsageError (bad input); 1 for a ValueError or FloatingPointError (a corrupt file, NaN in training) or an
+    InputError (bad input; UsageError); 1 for a DataError, ValueError or FloatingPointError (a corrupt file, NaN in
+    training) or an
     OSError (a file that cannot be read or written: one line, not a traceback); 130
     with the line `interrupted` (or what `interrupted()` returns then) on Ctrl-C."""
     try:

@@ -19,6 +19,8 @@ import json
 
 import numpy as np
 
+from advjax.errors import DataError
+
 from advjax.files import replace_file
 
 FORMAT = "advjax-policy-v1"
@@ -81,9 +83,9 @@ def load_policy(path: str) -> NumpyPolicy:
             arrays = {k: z[k] for k in z.files}
         header = json.loads(arrays.pop("header").tobytes().decode())
     except Exception as e:  # noqa: BLE001 - any unreadable file gets the same clear message
-        raise ValueError(f"{path} is not a readable advjax policy export ({type(e).__name__}: {e})") from None
+        raise DataError(f"{path} is not a readable advjax policy export ({type(e).__name__}: {e})") from None
     if header.get("format") != FORMAT:
-        raise ValueError(f"{path}: unsupported policy format {header.get('format')!r}, expected {FORMAT}")
+        raise DataError(f"{path}: unsupported policy format {header.get('format')!r}, expected {FORMAT}")
     return NumpyPolicy(header, arrays)
 
 

@@ -24,7 +24,8 @@ from advjax.exploit import ExploitBudget, Exploiter
 from advjax.plots import TWO_ARM_CONDITIONS
 from advjax.policy import load_policy
 from advjax.players import Lineup
-from advjax.runs import Policy, UsageError, attack_config, export_path, lineup, make_env, pair_stats, short_name
+from advjax.errors import InputError
+from advjax.runs import Policy, attack_config, export_path, lineup, make_env, pair_stats, short_name
 from advjax.types import ObsStats, Source
 
 TWO_ARM_TASK = "DoubleArmPick"  # Fig. 6: the second robot as trained adversary, random robot, locked robot
@@ -88,14 +89,14 @@ class Compiled:
             try:
                 self._exploiters[cfg] = Exploiter(p.env, cfg, budget, self.episodes)
             except ValueError as e:
-                raise UsageError(f"--exploit: {p.pro.source}: {e}") from None
+                raise InputError(f"--exploit: {p.pro.source}: {e}") from None
         return self._exploiters[cfg]
 
 
 def pair(pro: Policy, adv: Policy | None, sources, deterministic_adversary: bool, compiled: Compiled) -> Pairing:
     """`pro` against `adv`, under `sources` less the adversary where there is none (with a note on stderr)."""
     if adv is not None and adv.task != pro.task:
-        raise UsageError(f"the adversary is a {adv.task} policy but {pro.source} is {pro.task}")
+        raise InputError(f"the adversary is a {adv.task} policy but {pro.source} is {pro.task}")
     sources = list(sources)
     if Source.ADVERSARY in sources and adv is None:
         print(f"note: {pro.source} has no trained adversary (pass --adversary-from); skipping that source",
@@ -151,7 +152,7 @@ def mismatch(p: Pairing, episodes: int, alpha: float, source: str, seed: int) ->
     """The model-mismatch grid: each task parameter scaled, and the first two jointly, under `source` at
     `alpha`."""
     if source == Source.ADVERSARY and p.adv is None:
-        raise UsageError(f"--mismatch-source adversary needs an adversary for {p.pro.source}")
+        raise InputError(f"--mismatch-source adversary needs an adversary for {p.pro.source}")
     mev = make_mismatch_evaluator(p.env, p.lineup, episodes, adversary_deterministic=p.adversary_deterministic)
     return {**p.meta(), **mismatch_grid(mev, p.env, p.pro.actor_params, p.adv_params, p.stats, alpha, source,
                                         seed=seed)}

@@ -14,7 +14,7 @@ import envs  # noqa: F401  (loads MJX quietly, before brax imports it: see advja
 from brax.training.acme.running_statistics import NestedMeanStd
 
 from advjax import checkpoint
-from advjax.cli import UsageError
+from advjax.errors import DataError, InputError
 from advjax.config import SACConfig, TrainConfig
 from advjax.players import Lineup
 from advjax.policy import actor_params_from_export, load_policy
@@ -53,17 +53,17 @@ def load(path: str) -> Policy:
     if path.endswith(".npz"):
         return _load_export(path)
     if not os.path.isdir(path):
-        raise UsageError(f"{path} is a file, not a run directory or a policy_*.npz export" if os.path.exists(path)
+        raise InputError(f"{path} is a file, not a run directory or a policy_*.npz export" if os.path.exists(path)
                          else f"run directory {path} does not exist")
     cfg, options = checkpoint.read_config(path)
     template = jax.jit(make_trainer(make_env(cfg.task, cfg.physics), cfg).init)(jax.random.key(cfg.seed))
     ckpts = checkpoint.Checkpoints(path, include_buffer=options.get("save_buffer", True), config=cfg)
     if ckpts.latest_step() is None:
-        raise UsageError(f"{path} has no checkpoint yet; train it (train.py --resume {path}) or pass its exports")
+        raise InputError(f"{path} has no checkpoint yet; train it (train.py --resume {path}) or pass its exports")
     try:
         ts = ckpts.restore(template)
     except ValueError as e:  # a damaged checkpoint: exit 1
-        raise ValueError(f"{path}: {e}") from None
+        raise DataError(f"{path}: {e}") from None
     stats = lambda s: NestedMeanStd(mean=s.mean, std=s.std) if cfg.normalize_obs else None  # noqa: E731
     common = (cfg.task, cfg.physics, cfg.algo, cfg.alpha, cfg.disturbance_mode)
     pro = Policy(path, *common, cfg.protagonist.hidden, ts.pro.actor_params, stats(ts.obs_stats.pro),
@@ -76,7 +76,7 @@ def load(path: str) -> Policy:
 
 def _load_export(path: str) -> Policy:
     if not os.path.isfile(path):
-        raise UsageError(f"policy export {path} does not exist")
+        raise InputError(f"policy export {path} does not exist")
     pol = load_policy(path)
     m = pol.meta
     stats = None
@@ -89,14 +89,14 @@ def _load_export(path: str) -> Policy:
 
 
 def load_adversary(path: str) -> Policy:
-    """The adversary of `path`: an Adv-SAC run's own or an exported policy_adversary.npz; a UsageError for a
+    """The adversary of `path`: an Adv-SAC run's own or an exported policy_adversary.npz; a InputError for a
     protagonist export or a run without an adversary."""
     pol = load(path)
     if pol.role == "adversary":
         return pol
     if pol.adversary is None:
         what = "a protagonist export" if path.endswith(".npz") else f"a {pol.algo} run with no adversary"
-        raise UsageError(f"--adversary-from {path} is {what}; give an Adv-SAC run or its policy_adversary.npz")
+        raise InputError(f"--adversary-from {path} is {what}; give an Adv-SAC run or its policy_adversary.npz")
     return pol.adversary
 
 
@@ -128,7 +128,7 @@ def load_exports(d: str, missing: str) -> Policy:
     (`missing`: the error when there is no protagonist)."""
     pro_npz, adv_npz = (os.path.join(d, f"policy_{r}.npz") for r in ("protagonist", "adversary"))
     if not os.path.isfile(pro_npz):
-        raise UsageError(missing)
+        raise InputError(missing)
     pro = load(pro_npz)
     if os.path.isfile(adv_npz):
         pro.adversary = load(adv_npz)
@@ -142,7 +142,7 @@ def pair_stats(pro: Policy, adv: Policy | None) -> ObsStats | None:
     if pro_s is None and adv_s is None:
         return None
     if pro_s is None or adv_s is None:
-        raise UsageError(f"{pro.source} and its adversary {adv.source} differ in observation normalisation (one "
+        raise InputError(f"{pro.source} and its adversary {adv.source} differ in observation normalisation (one "
                          "was trained with normalize_obs, the other not); pair policies trained alike")
     return ObsStats(pro=pro_s, adv=adv_s)
 

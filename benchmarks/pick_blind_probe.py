@@ -74,7 +74,7 @@ def main(argv=None) -> int:
     if args.episodes < 1:
         print("error: --episodes must be >= 1", file=sys.stderr)
         return 2
-    from advjax.runs import UsageError
+    from advjax.errors import InputError as UsageError
 
     try:
         res = probe(args.policy, args.episodes, args.seed)

@@ -10,6 +10,7 @@ import envs
 import evaluate
 import train as train_cli
 from advjax import report_format, reports, runs
+from advjax.errors import InputError
 from advjax.exploit import ExploitBudget
 
 
@@ -409,9 +410,9 @@ def test_pair_drops_the_missing_adversary_and_checks_the_pairing(capsys):
     p = reports.pair(pro, greedy, ["adversary"], False, compiled)
     assert p.adversary_deterministic and "acts deterministically" in capsys.readouterr().err
     assert p.sources == ("adversary",)
-    with pytest.raises(runs.UsageError, match="is a DClawTurnFixed policy"):
+    with pytest.raises(InputError, match="is a DClawTurnFixed policy"):
         reports.pair(pro, _policy("runs/a"), ["zero"], False, compiled)
-    with pytest.raises(runs.UsageError, match="needs an adversary"):
+    with pytest.raises(InputError, match="needs an adversary"):
         reports.mismatch(_pairing(None), 2, 0.5, "adversary", seed=0)
 
 
