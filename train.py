@@ -7,14 +7,15 @@
     python train.py --alpha 0.2,0.4,0.6,0.8 --seeds 4 --preset gpu --out runs/pop   # a population, one program
 
 Presets: `cpu` (the default without a GPU; D'Claw to a valve-turning protagonist in about 10 minutes on
-one CPU core), `gpu` (the default where JAX sees a GPU: the paper's
-env-step budget spread over 512 parallel envs with large batches), `paper` (the paper's settings: 100-episode
+one CPU core), `gpu` (the default where JAX sees a GPU; for D'Claw the cpu recipe in 64 envs, chosen by time
+to target; otherwise the paper's env-step budget spread over 512 parallel envs with large batches), `paper` (the paper's settings: 100-episode
 phases, batch 256, one update per env step, about 1M env steps per agent), `tiny` (the tests' preset; a few
 CPU minutes). Every field of the preset can be overridden by a flag.
 
 Time to target: after every chunk the protagonist is evaluated (--target-episodes per condition, one fixed
 key) and the first time it reaches the bar (TrainConfig.target_*: by default at least 95 % success under
-uniform noise and 60 % against its own adversary, both at alpha 0.8) is logged; --stop-at-target ends there.
+uniform noise and 60 % against its own adversary, both at alpha 0.8) is logged; the run ends there
+(--no-stop-at-target trains every iteration).
 
 DoubleArmPick (goal-conditioned, HER) trains in external mode, the adversary driving the second robot
 (normal SAC locks that robot at zero action), with the simultaneous schedule of the paper's two-robot code
@@ -366,6 +367,8 @@ def run_setup(args, started: float) -> tuple[TrainConfig, RunOptions]:
     """The config and options of this invocation: a resumed run's, or a new run's (its directory not yet a
     run's)."""
     options = cli.given(args, RunOptions, skip=NOT_FLAGS)
+    if options.get("stop_at_target") and options.get("target_episodes") == 0:
+        raise UsageError("--stop-at-target needs the target check; give --target-episodes >= 1")
     if args.resume:
         cfg, stored = resumed_config(args)  # stored: the options the run was started with
         pop = stored.get("population")

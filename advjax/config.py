@@ -258,7 +258,17 @@ PRESETS = {
 
 # Per task and preset, values over the preset's ("sac" merged into the preset's "sac").
 TASK_PRESETS = {
-    "DClawTurnFixed": {name: dict(sac=dict(target_entropy=-4.5)) for name in ("cpu", "rapid")},  # -|A|/2 for 9 joints, as brax
+    "DClawTurnFixed": {
+        **{name: dict(sac=dict(target_entropy=-4.5)) for name in ("cpu", "rapid")},  # -|A|/2 for 9 joints, as brax
+        # On a GPU the time to target, not the throughput, picks the recipe: the cpu preset's agents in 64 envs,
+        # one update of batch 128 per env step, checked every iteration. On an H100 it reached the bar in 224.7 s
+        # cold where the 512-env recipe of batch 4,096 had not in 230 s (benchmarks/RESULTS.md, "time to target").
+        "gpu": dict(pro_rollouts=3, num_envs=64, iterations=40, iterations_per_chunk=1, updates_per_rollout=2560,
+                    buffer_capacity=200_000,
+                    sac=dict(hidden=(64, 64), critic_hidden=(64, 64), layer_norm=True, batch_size=128, actor_lr=1e-3,
+                             critic_lr=1e-3, temperature_lr=1e-3, init_temperature=1.0, tau=0.005,
+                             target_entropy=-4.5)),
+    },
     "DoubleArmPick": {
         "tiny": dict(num_envs=8, iterations=2, updates_per_rollout=16, buffer_capacity=8 * 50 * 8),
         # The paper's code: batch 512, lr 1e-4, polyak 0.95, 3 x 512 nets, gamma 0.98, HER k = 4, normalised
@@ -316,7 +326,7 @@ def default_preset(backend=None) -> str:
     return "gpu" if backend in ("gpu", "cuda", "rocm") else "cpu"
 
 
-IMPLS = ("jax", "warp")  # MJX backends of the physics (RunOptions.impl)
+IMPLS = ("auto", "jax", "warp")  # MJX backends of the physics (RunOptions.impl; auto: advjax.host.env_backend)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -338,9 +348,10 @@ class RunOptions:
     # A population: [(alpha, seed)] trained as one vmapped program (every TrainState leaf gets a leading member
     # axis; metrics rows carry member, alpha and seed); None: one run.
     members: tuple[tuple[float, int], ...] | None = None
-    # MJX backend of the physics: "jax" (CPU and GPU) or "warp" (CUDA GPUs with mujoco-warp installed); a choice
-    # of this invocation, not of the run's config.
-    impl: str = "jax"
+    # MJX backend of the physics: "warp" (MJX's Warp backend: the GPU default where warp-lang is installed, as the
+    # cuda extra does; on a CPU it runs on Warp's CPU device, slowly), "jax" (the CPU default and the fallback),
+    # or "auto" (warp on a CUDA GPU with warp-lang, else jax); a choice of this invocation, not of the run's config.
+    impl: str = "auto"
     # With impl "warp": contact capacity per env (the buffer covers every env stepped at once: num_envs, or
     # eval_episodes or target_episodes if larger, times the members); Warp drops contacts past it.
     warp_contacts_per_env: int = 48
@@ -348,7 +359,9 @@ class RunOptions:
     # After every chunk, evaluate the protagonist with this many episodes per condition (one fixed key) and log
     # the time to target (the chunk's last metrics row gets the check's fields); 0: no check.
     target_episodes: int = 16
-    stop_at_target: bool = False  # end the run once the protagonist (every member of a population) reaches the target
+    # End the run once the protagonist (every member of a population) reaches the target (--no-stop-at-target:
+    # train every iteration); without the target check (--target-episodes 0) there is nothing to stop at.
+    stop_at_target: bool = True
     clock_start: float | None = None  # time.perf_counter() the time to target counts from (None: when training starts)
 
     def __post_init__(self):
@@ -361,5 +374,3 @@ class RunOptions:
                    f"--{name.replace('_', '-')} must be an int >= {least}, got {value!r}")
         _check(self.time_limit is None or self.time_limit > 0,
                f"--time-limit must be a number of seconds > 0, got {self.time_limit!r}")
-        _check(not self.stop_at_target or self.target_episodes >= 1,
-               "--stop-at-target needs the target check; give --target-episodes >= 1")

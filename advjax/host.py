@@ -23,7 +23,7 @@ from tensorboardX import SummaryWriter
 
 import envs
 from advjax import checkpoint, compile_cache, interrupts, training
-from advjax.cli import UsageError
+from advjax.errors import DataError, InputError
 from advjax.config import RunOptions, TrainConfig, budget
 from advjax.evaluation import device_name, evaluate_run_state, format_table, make_target_check, target_met
 from advjax.files import replace_file
@@ -100,25 +100,60 @@ def make_device_mesh(devices=None):
     available = jax.devices()
     n = len(available) if devices is None else devices
     if not 1 <= n <= len(available):
-        raise UsageError(f"--devices must be between 1 and {len(available)} (the devices JAX sees), got {n}")
+        raise InputError(f"--devices must be between 1 and {len(available)} (the devices JAX sees), got {n}")
     return make_mesh(available[:n]) if n > 1 else None
 
 
+def has_warp() -> bool:
+    """Whether MJX's Warp backend can load: warp-lang installed (MJX carries its own copy of mujoco_warp)."""
+    return importlib.util.find_spec("warp") is not None
+
+
+def choose_impl(task: str, impl: str) -> tuple[str, str]:
+    """(the backend, why): "auto" is Warp on a CUDA GPU where warp-lang is installed and the task is simulated
+    by MuJoCo, else JAX."""
+    if impl != "auto":
+        return impl, "asked for"
+    if not envs.has_physics(task):
+        return "jax", f"{task} is not simulated by MuJoCo"
+    if jax.default_backend() != "gpu":
+        return "jax", "no CUDA GPU (on a CPU the JAX backend is the faster)"
+    if not has_warp():
+        return "jax", 'warp-lang is not installed (pip install -e ".[cuda]" installs it)'
+    return "warp", "a CUDA GPU with warp-lang"
+
+
 def env_backend(task: str, impl: str, contacts_per_env: int, batch: int) -> dict:
-    """The env options that select MJX's backend: {} for the JAX backend, else impl="warp" with a contact
-    capacity of `contacts_per_env` for each of the `batch` envs stepped together (Warp's default capacity is
-    one env's worth for the whole batch, and what overflows it is dropped)."""
+    """The env options that select MJX's backend (`impl` "auto", "jax" or "warp"; see choose_impl): {} for the
+    JAX backend, else impl="warp" with a contact capacity of `contacts_per_env` for each of the `batch` envs
+    stepped together (Warp's default capacity is one env's worth for the whole batch, and what overflows it is
+    dropped)."""
+    impl = choose_impl(task, impl)[0]
     if impl == "jax":
         return {}
     if not envs.has_physics(task):
-        raise UsageError(f"--impl warp needs an MJX task; {task} is not simulated by MuJoCo, use --impl jax")
-    if jax.default_backend() != "gpu" or importlib.util.find_spec("mujoco_warp") is None:
-        missing = "CUDA GPU" if jax.default_backend() != "gpu" else "mujoco-warp package"
-        raise UsageError(f"--impl warp needs a CUDA GPU with mujoco-warp and warp-lang installed, and this "
-                         f"machine has no {missing}; use --impl jax")
+        raise InputError(f"--impl warp needs an MJX task; {task} is not simulated by MuJoCo, use --impl jax")
+    if not has_warp():
+        raise InputError('--impl warp needs warp-lang (pip install -e ".[warp]", or ".[cuda]" on a GPU machine), '
+                         "and this machine has none; use --impl jax")
     if contacts_per_env < 1:
-        raise UsageError(f"--warp-contacts-per-env must be >= 1, got {contacts_per_env}")
+        raise InputError(f"--warp-contacts-per-env must be >= 1, got {contacts_per_env}")
     return {"impl": "warp", "warp_naconmax": contacts_per_env * batch}
+
+
+def backend_line(task: str, impl: str, env_kwargs: dict, contacts_per_env: int, batch: int) -> str:
+    """The one line that says which physics backend the run steps, and why."""
+    chosen, why = choose_impl(task, impl)
+    device = jax.devices()[0].device_kind
+    if not envs.has_physics(task):
+        return f"physics: pure JAX on {device} ({why})"
+    if env_kwargs.get("impl") != "warp":
+        return f"physics: MJX's JAX backend on {device} ({why})"
+    import warp
+
+    where = "" if jax.default_backend() == "gpu" else ", Warp's CPU device: slow, for checks"
+    return (f"physics: MJX's Warp backend (warp-lang {warp.__version__}) on {device} ({why}{where}); contact "
+            f"capacity {env_kwargs['warp_naconmax']:,} ({contacts_per_env} x {batch} envs)")
 
 
 # ---- time to target ---------------------------------------------------------------------------------------------
@@ -156,30 +191,28 @@ class TargetWatch:
 
 
 # ---- setting a run up ---------------------------------------------------------------------------------------------
-def make_env(cfg: TrainConfig, opts: RunOptions, log):
-    """The task's env under opts.impl; usage errors for options that do not fit."""
+def make_env(cfg: TrainConfig, opts: RunOptions):
+    """(the task's env under opts.impl, the line that says which backend steps it); usage errors for options that
+    do not fit."""
     batch = max(cfg.num_envs, opts.eval_episodes, opts.target_episodes) * (len(opts.members) if opts.members else 1)
     env_kwargs = env_backend(cfg.task, opts.impl, opts.warp_contacts_per_env, batch)
     try:
         env = envs.make_run_env(cfg.task, cfg.physics, **env_kwargs)
     except ValueError as e:  # e.g. an unknown --physics profile: a usage error like every other bad flag
-        raise UsageError(str(e)) from None
-    if opts.impl != "jax":
-        log(f"MJX backend {opts.impl}, contact capacity {env_kwargs['warp_naconmax']:,} "
-            f"({opts.warp_contacts_per_env} x {batch} envs)")
-    return env
+        raise InputError(str(e)) from None
+    return env, backend_line(cfg.task, opts.impl, env_kwargs, opts.warp_contacts_per_env, batch)
 
 
 def make_programs(env, cfg: TrainConfig, opts: RunOptions, log):
     """(trainer, mesh, (init, warmup, train_chunk)): a population's vmapped programs where opts.members."""
     members = opts.members
     if members and (opts.devices or 1) > 1:
-        raise UsageError("population training runs on one device; pass --devices 1")
+        raise InputError("population training runs on one device; pass --devices 1")
     mesh = make_device_mesh(1 if members else opts.devices)  # None on one device: the single-device program
     try:
         trainer = training.make_trainer(env, cfg) if mesh is None else training.make_trainer(env, cfg, mesh=mesh)
     except ValueError as e:  # a config that does not fit the task (or the devices)
-        raise UsageError(f"{e}; change it or pick another --devices" if mesh is not None else str(e)) from None
+        raise InputError(f"{e}; change it or pick another --devices" if mesh is not None else str(e)) from None
     if mesh is not None:
         log(f"data-parallel over {mesh.devices.size} devices ({jax.process_count()} process(es))")
     if not members:
@@ -200,12 +233,12 @@ def initial_state(cfg: TrainConfig, opts: RunOptions, ckpts, mesh, init, log):
     return ts
 
 
-def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, log, note: str | None = None):
-    """A fresh run's config.json, its first line (then `note`) and the warm-up (random actions into the
-    buffer)."""
+def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, log, notes=()):
+    """A fresh run's config.json, its first line (then the lines of `notes`) and the warm-up (random actions into
+    the buffer)."""
     members, run_dir = opts.members, opts.run_dir
     if primary:
-        options = {"save_buffer": opts.save_buffer, "impl": opts.impl}
+        options = {"save_buffer": opts.save_buffer, "impl": choose_impl(cfg.task, opts.impl)[0]}
         if members:
             options["population"] = {"alphas": [a for a, _ in members], "seeds": [s for _, s in members]}
         checkpoint.write_config(run_dir, cfg, options)
@@ -216,7 +249,7 @@ def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, 
     log(f"{cfg.task} {cfg.algo} {how}, {cfg.schedule}: {cfg.iterations} iterations, {b['pro_env_steps']:,} "
         f"protagonist and {b['adv_env_steps']:,} adversary env steps, {b['pro_updates']:,}+"
         f"{b['adv_updates']:,} updates{' per member' if members else ''}, into {run_dir}, on {device_name()}")
-    if note:
+    for note in notes:
         log(note)
     t0 = time.perf_counter()
     ts = jax.block_until_ready(jax.jit(warmup, donate_argnums=0)(ts))
@@ -390,7 +423,7 @@ def run_chunks(loop: _Loop, ts, chunk, ckpts, watch, clock_start: float):
         interrupts.raise_pending()  # a Ctrl-C lost in a callback during the chunk: the checkpoint above is kept
         budget_left.record(time.perf_counter() - t0)
         ran += 1
-        if opts.stop_at_target and watch.all_reached:
+        if opts.stop_at_target and watch is not None and watch.all_reached:
             log(f"target reached after iteration {first(ts.iteration)}; stopped (--stop-at-target)")
             break
     return ts
@@ -402,7 +435,7 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print):
     (whose time counts from opts.clock_start, default this call). The training chunk compiles beside the
     warm-up and the target check beside the first chunk (compile_in_background)."""
     clock_start = time.perf_counter() if opts.clock_start is None else opts.clock_start
-    env = make_env(cfg, opts, log)
+    env, physics_line = make_env(cfg, opts)
     trainer, mesh, (init, warmup, train_chunk) = make_programs(env, cfg, opts, log)
     ckpts = checkpoint.Checkpoints(opts.run_dir, include_buffer=opts.save_buffer, config=cfg)  # saved by every process
     primary = jax.process_index() == 0  # several hosts: only process 0 writes config, metrics and policies
@@ -427,8 +460,9 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print):
                       f"({compile_cache.describe()})")
     compiling = compile_in_background(jobs)
     if not opts.resume:
-        ts = warm_up(env, cfg, opts, ts, primary, warmup, log, compiling_note)
+        ts = warm_up(env, cfg, opts, ts, primary, warmup, log, (physics_line, compiling_note))
     else:
+        log(physics_line)
         log(compiling_note)
     t0 = time.perf_counter()
     chunk, seconds = compiling[0].result()

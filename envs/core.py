@@ -159,6 +159,23 @@ def check_overrides(name: str, config_cls, overrides: dict) -> None:
         )
 
 
+def put_model(mj_model, impl: str):
+    """mjx.put_model under `impl`. Under Warp, mujoco_warp's device-side overflow printfs are turned off
+    (opt.warn_overflow = 0; it prints "solver iterations limit reached" from every env at every substep where the
+    fast profile's capped solver stops at its iteration cap, which is what the cap is for). The overflow flags are
+    still recorded per world in the data (`_impl.overflow`); contact capacity is set by warp_naconmax."""
+    from mujoco import mjx
+
+    if impl == "warp":  # Warp's one line per kernel module loaded (hundreds) off; its warnings stay
+        import warp
+
+        warp.config.log_level = warp.LOG_WARNING
+    m = mjx.put_model(mj_model, impl=impl)
+    if impl == "warp":
+        m = m.replace(opt=m.opt.replace(_impl=m.opt._impl.replace(warn_overflow=0)))
+    return m
+
+
 def template_data(mj_model, cfg):
     """The mjx.Data every reset starts from, built once from the MjModel outside any trace (MJX's Warp
     backend accepts nothing else). Under Warp, cfg.warp_naconmax is the contact capacity shared by the

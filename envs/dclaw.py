@@ -21,7 +21,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import (PhysicsProfile, State, load_task_model, physics_step, reset_state, resolve_profile,
+from envs.core import (PhysicsProfile, put_model, State, load_task_model, physics_step, reset_state, resolve_profile,
                        template_data, validate_task_config)
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "dclaw_turn.xml")
@@ -186,7 +186,7 @@ class DClawTurnFixed:
         self.valve_dof = int(mj_model.jnt_dofadr[valve])
         self.valve_body = int(mj_model.body("valve").id)
         self.plastic_pairs = plastic_pairs(mj_model)
-        self.mjx_model = mjx.put_model(mj_model, impl=config.impl)
+        self.mjx_model = put_model(mj_model, config.impl)
         self._data0 = template_data(mj_model, config)
         qpos0 = np.zeros(mj_model.nq)
         qpos0[self.claw_qpos] = RESET_POSE

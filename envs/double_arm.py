@@ -42,7 +42,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import (PhysicsProfile, State, load_task_model, physics_step, reset_state, resolve_profile,
+from envs.core import (PhysicsProfile, put_model, State, load_task_model, physics_step, reset_state, resolve_profile,
                        template_data, validate_task_config)
 
 XML_PATH = os.path.join(os.path.dirname(__file__), "assets", "double_arm_pick.xml")
@@ -225,7 +225,7 @@ class DoubleArmPick:
         self.center = np.array([self.start_grip[:, 0].mean(), TABLE_CENTER[1]])
         self._low = np.asarray(config.workspace_low, np.float64)
         self._high = np.asarray(config.workspace_high, np.float64)
-        self.mjx_model = mjx.put_model(base, impl=config.impl)
+        self.mjx_model = put_model(base, config.impl)
         self._data0 = template_data(base, config)
         # Plain MuJoCo model with the config's parameters written in: the reference for `c_step`.
         self.mj_model = load_task_model(self.name, XML_PATH, self.profile, CONTROL_DT)

@@ -230,7 +230,7 @@ def test_build_config_picks_external_simultaneous_for_double_arm():
     with pytest.raises(train_cli.UsageError, match="learning rate|lr"):
         train_cli.build_config(train_cli.parse_args(["--task", "DoubleArmPick", "--adversary-lr", "-1"]))
     dclaw = train_cli.build_config(train_cli.parse_args(["--preset", "gpu"]))
-    assert dclaw.disturbance_mode == "internal" and dclaw.schedule == "alternating" and dclaw.num_envs == 512
+    assert dclaw.disturbance_mode == "internal" and dclaw.schedule == "alternating" and dclaw.num_envs == 64
     assert dataclasses.asdict(dclaw)["her_k"] == 4
 
 

@@ -640,19 +640,32 @@ def test_cli_bad_input_fails_fast_with_one_line(capsys, tmp_path):
     assert not os.path.exists(tmp_path / "x")
 
 
-def test_cli_warp_backend_refused_without_a_gpu_and_sized_for_every_env(capsys, tmp_path, monkeypatch):
-    err = _error(capsys, ["--impl", "warp", "--out", str(tmp_path / "w")], 2)
-    assert "--impl warp" in err and "CUDA GPU" in err and "--impl jax" in err
-    assert not os.path.exists(tmp_path / "w")
+def test_cli_warp_backend_chosen_automatically_refused_without_warp_and_sized_for_every_env(capsys, tmp_path,
+                                                                                            monkeypatch):
+    from advjax import host
+
+    with monkeypatch.context() as m:  # a machine without warp-lang
+        m.setattr(host, "has_warp", lambda: False)
+        err = _error(capsys, ["--impl", "warp", "--out", str(tmp_path / "w")], 2)
+        assert "--impl warp needs warp-lang" in err and "--impl jax" in err and '".[warp]"' in err
+        assert not os.path.exists(tmp_path / "w")
+        assert host.choose_impl("DClawTurnFixed", "auto")[0] == "jax"
+        m.setattr(jax, "default_backend", lambda: "gpu")
+        assert host.choose_impl("DClawTurnFixed", "auto") == (
+            "jax", 'warp-lang is not installed (pip install -e ".[cuda]" installs it)')
     assert train_cli.env_backend("DClawTurnFixed", "jax", 48, 512) == {}
     with pytest.raises(train_cli.UsageError, match="PointReach"):
         train_cli.env_backend("PointReach", "warp", 48, 16)
-    import importlib.util
-
-    with monkeypatch.context() as m:  # a machine with a GPU and mujoco-warp
+    with monkeypatch.context() as m:
+        m.setattr(host, "has_warp", lambda: True)
+        # auto: JAX on a CPU and for a task without MuJoCo, Warp on a CUDA GPU with warp-lang
+        assert train_cli.env_backend("DClawTurnFixed", "auto", 48, 512) == {}
+        assert host.choose_impl("DClawTurnFixed", "auto")[1].startswith("no CUDA GPU")
         m.setattr(jax, "default_backend", lambda: "gpu")
-        m.setattr(importlib.util, "find_spec", lambda name, *a: object())
+        assert train_cli.env_backend("PointReach", "auto", 48, 16) == {}
+        assert train_cli.env_backend("DClawTurnFixed", "auto", 48, 512) == {"impl": "warp", "warp_naconmax": 24576}
         assert train_cli.env_backend("DClawTurnFixed", "warp", 48, 512) == {"impl": "warp", "warp_naconmax": 24576}
+        assert train_cli.env_backend("DoubleArmPick", "jax", 48, 512) == {}
         with pytest.raises(train_cli.UsageError, match="contacts-per-env"):
             train_cli.env_backend("DClawTurnFixed", "warp", 0, 512)
     asked = []
@@ -736,9 +749,11 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
     # The log starts with the device it ran on (a GPU's card name), and summary.json keeps it.
     device = jax.devices()[0].device_kind
     assert printed[0].endswith(f"into {d}, on {device}") and summary["device"] == device
+    # Which physics backend steps it, and why (PointReach has no MuJoCo model).
+    assert printed[1] == f"physics: pure JAX on {device} (PointReach is not simulated by MuJoCo)"
     # Before the compile, what compiles and what the compilation cache holds.
     assert re.fullmatch(r"compiling the training chunk and the target check in the background \((JAX's compilation "
-                        r"cache in .* (is empty|holds \d+ programs).*|no compilation cache.*)\)", printed[1]), printed[1]
+                        r"cache in .* (is empty|holds \d+ programs).*|no compilation cache.*)\)", printed[2]), printed[2]
     first = next(i for i, line in enumerate(printed) if line.startswith("trained to iteration"))
     out = printed[first:]
     assert out[0] == (f"trained to iteration 2 ({summary['env_steps']:,} env steps) in {summary['seconds']:.1f} s; "
@@ -870,7 +885,7 @@ def test_cli_defaults_are_the_presets_and_every_field_has_a_flag_with_its_commen
     # Every flag defaults to "not given"; the options then are RunOptions' own.
     _, options = train_cli.run_setup(train_cli.parse_args(["--task", "PointReach", "--out", "/nonexistent/x"]), 1.0)
     assert options == RunOptions("/nonexistent/x", clock_start=1.0)
-    assert options.target_episodes == 16 and options.warp_contacts_per_env == 48 and options.impl == "jax"
+    assert options.target_episodes == 16 and options.warp_contacts_per_env == 48 and options.impl == "auto"
 
 
 def test_help_shows_the_devices_preset_in_groups_and_leaves_rare_flags_to_help_all(capsys):

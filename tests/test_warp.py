@@ -1,0 +1,64 @@
+"""MJX's Warp backend against its JAX backend, on the CPU (Warp's CPU device): the same physics, and a training run
+through train.py --impl warp. Skipped where warp-lang is not installed (the test extra installs it)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(__import__("importlib").util.find_spec("warp") is None, reason="needs warp-lang")]
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+B, STEPS = 2, 5
+
+
+def _rollout(task, impl):
+    env = envs.make(task, impl=impl, **({"warp_naconmax": 64 * B} if impl == "warp" else {}))
+    actions = jax.random.uniform(jax.random.key(1), (STEPS, B, env.action_size), minval=-1.0, maxval=1.0)
+
+    @jax.jit
+    def run(key):
+        s = jax.vmap(env.reset)(jax.random.split(key, B))
+
+        def body(s, a):
+            s = jax.vmap(env.step)(s, a)
+            return s, (s.data.qpos, s.reward)
+
+        return jax.lax.scan(body, s, actions)[1]
+
+    qpos, reward = run(jax.random.key(0))
+    return np.asarray(qpos), np.asarray(reward)
+
+
+@pytest.mark.parametrize("task", ["DClawTurnFixed", "DoubleArmPick"])
+def test_warp_steps_the_same_physics_as_jax(task):
+    q_jax, r_jax = _rollout(task, "jax")
+    q_warp, r_warp = _rollout(task, "warp")
+    assert np.all(np.isfinite(q_warp))
+    moved = np.abs(q_jax[-1] - q_jax[0]).max()
+    assert moved > 1e-2  # the random actions move the robots: a frozen backend could not pass
+    # float32 solvers with different reduction orders: apart by rounding, not by physics
+    np.testing.assert_allclose(q_warp, q_jax, atol=2e-3)
+    np.testing.assert_allclose(r_warp, r_jax, atol=2e-2)
+
+
+def test_train_cli_runs_on_warp_and_says_which_backend(tmp_path):
+    out = tmp_path / "w"
+    proc = subprocess.run([sys.executable, "train.py", "--preset", "tiny", "--task", "DClawTurnFixed", "--impl", "warp",
+                           "--num-envs", "2", "--iterations", "1", "--target-episodes", "2", "--out", str(out)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    text = proc.stdout + proc.stderr
+    line = next(ln for ln in text.splitlines() if ln.startswith("physics:"))
+    assert "MJX's Warp backend (warp-lang 1.19.0) on cpu (asked for, Warp's CPU device" in line
+    assert "contact capacity" in line and "iterations limit reached" not in text
+    rows = [json.loads(ln) for ln in open(out / "metrics.jsonl")]
+    assert np.isfinite(rows[-1]["pro/return"]) and rows[-1]["env_steps"] > 0
+    assert json.load(open(out / "config.json"))["options"]["impl"] == "warp"
