@@ -26,17 +26,25 @@ import sys
 import time
 import types
 
-from advjax import interrupts, stderr_filter  # nothing heavy: installed before the libraries below load
+from advjax.run import interrupts  # nothing heavy: installed before the libraries below load
+from advjax.run import stderr_filter  # nothing heavy: installed before the libraries below load
 
 if __name__ == "__main__":
     interrupts.install()
-    stderr_filter.install()  # XLA's slow-compile banner off the terminal (advjax.stderr_filter)
+    stderr_filter.install()  # XLA's slow-compile banner off the terminal (advjax.run.stderr_filter)
 try:  # Ctrl-C while the libraries load (seconds): one line and status 130, as later on
-    from advjax import checkpoint, cli, compile_cache, cpu_pool, report_format, reports, runs
-    from advjax.cli import UsageError
-    from advjax.compile_cache import NO_CACHE_HELP
-    from advjax.evaluation import TABLE_ALPHAS, aggregate_seeds, device_name, plan_cells
-    from advjax.exploit import ExploitBudget
+    from advjax.io import checkpoint
+    from advjax.run import cli
+    from advjax.run import compile_cache
+    from advjax.run import cpu_pool
+    from advjax.evaluation import report_format
+    from advjax.evaluation import reports
+    from advjax.io import runs
+    from advjax.run.cli import UsageError
+    from advjax.run.compile_cache import NO_CACHE_HELP
+    from advjax.evaluation.evaluators import TABLE_ALPHAS, device_name, plan_cells
+    from advjax.evaluation.stats import aggregate_seeds
+    from advjax.evaluation.exploit import ExploitBudget
     from advjax.types import SOURCES, Source
     from envs import robel
     from envs.dclaw import PROFILES as DCLAW_PROFILES
@@ -316,7 +324,7 @@ def fmt_seconds(s: float) -> str:
 
 # Cells of at most this many episodes run on every CPU at once, with XLA's default CPU thread pool: a quarter of
 # the ~1,024 factorisations per call from which the pool's batched Cholesky splits its batch and can hang two
-# calls that run at once (advjax.cpu_pool). --exploit and --mismatch batch many more envs per call: with them
+# calls that run at once (advjax.run.cpu_pool). --exploit and --mismatch batch many more envs per call: with them
 # (or ADVJAX_CPU_POOL=one) the pool is the one-thread one and the cells run one at a time.
 CELL_THREADS_MAX_EPISODES = 256
 
@@ -461,7 +469,7 @@ def main(argv=None) -> int:
 
     def body():
         threads = cell_threads(args)
-        if not threads:  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
+        if not threads:  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.run.cpu_pool)
             cpu_pool.configure()
         opts = options(args)
         interrupts.raise_pending()  # one lost in a callback since the libraries loaded

@@ -22,7 +22,7 @@ DoubleArmPick (goal-conditioned, HER) trains in external mode, the adversary dri
 (`--schedule alternating` for Algorithm 1), and has its own values for some preset fields (TASK_PRESETS).
 
 Population: several training alphas and/or `--seeds N` train every (alpha, seed) member in one vmapped,
-compiled run (advjax.population); each member has its own protagonist, adversary, buffer and key, and is
+compiled run (advjax.training.population); each member has its own protagonist, adversary, buffer and key, and is
 the same as the run `--alpha a --seed s` alone up to float rounding (which grows over a long run). Members'
 policies are exported to DIR/members/a<alpha>-s<seed>/ and `evaluate.py DIR` evaluates them all (with mean
 and spread over seeds).
@@ -37,23 +37,28 @@ import os
 import sys
 import time
 
-from advjax import interrupts, stderr_filter  # nothing heavy: installed before the libraries below load
+from advjax.run import interrupts  # nothing heavy: installed before the libraries below load
+from advjax.run import stderr_filter  # nothing heavy: installed before the libraries below load
 
 if __name__ == "__main__":
     interrupts.install()
-    stderr_filter.install()  # XLA's slow-compile banner off the terminal (advjax.stderr_filter)
+    stderr_filter.install()  # XLA's slow-compile banner off the terminal (advjax.run.stderr_filter)
 try:  # Ctrl-C while the libraries load (seconds): one line and status 130, as later on
     import jax
 
     import envs
-    from advjax import checkpoint, cli, compile_cache, cpu_pool, host
-    from advjax.cli import UsageError
-    from advjax.compile_cache import NO_CACHE_HELP
+    from advjax.io import checkpoint
+    from advjax.run import cli
+    from advjax.run import compile_cache
+    from advjax.run import cpu_pool
+    from advjax.run import host
+    from advjax.run.cli import UsageError
+    from advjax.run.compile_cache import NO_CACHE_HELP
     from advjax.config import (COMPUTE_DTYPES, IMPLS, PRESETS, TINY_AGENT, RunOptions, SACConfig, TrainConfig,
                                default_preset, make_config, preset_fields)
-    from advjax.host import env_backend, first_non_finite, make_device_mesh, parameters_finite, run_summary  # noqa: F401
-    from advjax.host_format import seconds_or_never  # noqa: F401
-    from advjax.population import member_name
+    from advjax.run.host import env_backend, first_non_finite, make_device_mesh, parameters_finite, run_summary  # noqa: F401
+    from advjax.run.host_format import seconds_or_never  # noqa: F401
+    from advjax.training.population import member_name
     from advjax.types import Algo, Mode
     interrupts.raise_pending()  # one lost in a callback while the libraries loaded
 except KeyboardInterrupt:
@@ -90,7 +95,7 @@ def parse_args(argv):
 def device_preset() -> str:
     """The preset a run here takes without --preset (default_preset()), told without initialising JAX: the
     parser is built before the CPU pool and jax.distributed are set up, which must come first
-    (advjax.cpu_pool.computes_on_gpu)."""
+    (advjax.run.cpu_pool.computes_on_gpu)."""
     return default_preset("gpu" if cpu_pool.computes_on_gpu() else "cpu")
 
 
@@ -132,7 +137,7 @@ RARE = ("update path and backend", "the adversary's own", "several hosts")
 
 
 def make_parser(preset: str | None = None, task: str | None = None, full: bool = False) -> argparse.ArgumentParser:
-    """train.py's flags: the TrainConfig, SACConfig and RunOptions fields' (advjax.cli) and a few more, in GROUPS,
+    """train.py's flags: the TrainConfig, SACConfig and RunOptions fields' (advjax.run.cli) and a few more, in GROUPS,
     their help showing preset `preset`'s values for `task` (default: the device's preset, TrainConfig's task).
     Without `full` the help leaves the RARE groups to --help-all."""
     preset = preset or device_preset()
@@ -192,7 +197,7 @@ def make_parser(preset: str | None = None, task: str | None = None, full: bool =
                                               f"(default: {cli.default_text(getattr(shown.adversary, field))})")
     group = p.add_argument_group("several hosts")
     group.add_argument("--distributed", action="store_true",
-                       help="several hosts: call jax.distributed.initialize() first (see advjax/sharding.py)")
+                       help="several hosts: call jax.distributed.initialize() first (see advjax/training/sharding.py)")
     group.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                        help="with --distributed: process 0's address (auto-detected on SLURM/Open MPI)")
     group.add_argument("--num-processes", type=int, default=None, help="with --distributed: number of processes")
@@ -410,7 +415,7 @@ def run_options(run_dir: str, **options) -> RunOptions:
 
 
 def train(cfg, run_dir: str, log=print, **options):
-    """advjax.host.train(cfg, RunOptions(run_dir, **options)), for tests and benchmarks: unlike the command
+    """advjax.run.host.train(cfg, RunOptions(run_dir, **options)), for tests and benchmarks: unlike the command
     line it checks the target only where target_episodes is given."""
     return host.train(cfg, RunOptions(run_dir, **{"target_episodes": 0, **options}), log=log)
 
@@ -437,7 +442,7 @@ def main(argv=None):
         if args.distributed or args.coordinator or args.num_processes is not None or args.process_id is not None:
             jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU collectives; GPUs use NCCL
             jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
-        cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.cpu_pool)
+        cpu_pool.configure()  # on a CPU, a one-thread XLA pool: large batches otherwise hang (advjax.run.cpu_pool)
         cfg, opts = run_setup(args, started)
         interrupts.raise_pending()  # one lost in a callback since the libraries loaded
         where = opts.run_dir

@@ -2,7 +2,7 @@
 
 `TrainConfig()` is the `tiny` preset (the tests' size); `preset_config(name, task)` is any other preset for a
 task, a TrainConfig like every other. The CLIs build their flags from these dataclasses' fields and comments
-(advjax.cli), so a field's comment is its `--help`.
+(advjax.run.cli), so a field's comment is its `--help`.
 """
 
 from __future__ import annotations
@@ -138,7 +138,7 @@ class TrainConfig:
     # the rollout. Episodes (and so phase boundaries) stay whole; needs one-step targets and a non-goal task.
     update_every: int = 0
     seed: int = 0  # PRNG seed of the whole run
-    # The bar of time to target (train.py checks it after every chunk, advjax.evaluation.make_target_check):
+    # The bar of time to target (train.py checks it after every chunk, advjax.training.target.make_target_check):
     # success_once of the deterministic protagonist at target_alpha under uniform noise and against the run's
     # own adversary (Adv-SAC only); None leaves that condition out of the bar.
     target_alpha: float = 0.8
@@ -326,14 +326,14 @@ def default_preset(backend=None) -> str:
     return "gpu" if backend in ("gpu", "cuda", "rocm") else "cpu"
 
 
-IMPLS = ("auto", "jax", "warp")  # MJX backends of the physics (RunOptions.impl; auto: advjax.host.env_backend)
+IMPLS = ("auto", "jax", "warp")  # MJX backends of the physics (RunOptions.impl; auto: advjax.run.host.env_backend)
 
 
 @dataclasses.dataclass(frozen=True)
 class RunOptions:
-    """How one invocation runs a TrainConfig (advjax.host.train): where it writes, how long it runs, what it
+    """How one invocation runs a TrainConfig (advjax.run.host.train): where it writes, how long it runs, what it
     checks and prints. None of it is part of the run's config: a run resumes under other options. train.py
-    builds its flags of these fields from their comments (advjax.cli)."""
+    builds its flags of these fields from their comments (advjax.run.cli)."""
 
     run_dir: str  # the run directory: config.json, checkpoints, metrics, summary and policy exports
     resume: bool = False  # continue the run in run_dir from its latest checkpoint

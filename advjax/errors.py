@@ -1,4 +1,4 @@
-"""The library's own errors. The command-line tools map them to exit codes (advjax.cli.exit_status): InputError
+"""The library's own errors. The command-line tools map them to exit codes (advjax.run.cli.exit_status): InputError
 to 2, DataError (like any ValueError or FloatingPointError) to 1, each reported as one line `error: ...`.
 """
 

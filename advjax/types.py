@@ -174,21 +174,21 @@ class Rollout(NamedTuple):
 
 
 class Trainer(NamedTuple):
-    """Pure functions of one run, built by advjax.training.make_trainer."""
+    """Pure functions of one run, built by advjax.training.trainer.make_trainer."""
 
     init: Callable[[jax.Array], TrainState]  # key -> TrainState
     warmup: Callable[[TrainState], TrainState]  # random-action rollouts into the replay
     train_chunk: Callable[[TrainState], tuple[TrainState, dict]]  # -> (TrainState, metrics [iterations_per_chunk])
-    acting: Any  # advjax.acting.Acting of num_envs envs (its rollout takes advjax.players policies)
-    agents: Any  # advjax.players.Agents: the run's policy builders
-    pro: Any  # advjax.sac.SAC: the protagonist's functions
-    adv: Any  # advjax.sac.SAC: the adversary's
+    acting: Any  # advjax.training.acting.Acting of num_envs envs (its rollout takes advjax.training.players policies)
+    agents: Any  # advjax.training.players.Agents: the run's policy builders
+    pro: Any  # advjax.agents.sac.SAC: the protagonist's functions
+    adv: Any  # advjax.agents.sac.SAC: the adversary's
 
 
 class Replay(NamedTuple):
     """One replay interface (optax's style: a tuple of pure functions), implemented by the flat ring of
-    n-step rows (advjax.replay.flat_replay) and by HER's episode buffer (advjax.her.her_replay); a run picks
-    one with advjax.replay.make_replay."""
+    n-step rows (advjax.agents.replay.flat_replay) and by HER's episode buffer (advjax.agents.her.her_replay); a run picks
+    one with advjax.agents.replay.make_replay."""
 
     init: Callable[[], Any]  # () -> empty buffer
     insert: Callable[[Any, "Rollout"], Any]  # (buffer, Rollout [t, B, ...]) -> buffer with its steps stored

@@ -24,7 +24,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import envs  # noqa: E402
-from advjax.evaluation import device_name  # noqa: E402
+from advjax.evaluation.evaluators import device_name  # noqa: E402
 
 
 def valve_traces(env, n: int, steps: int, weights) -> np.ndarray:

@@ -90,7 +90,7 @@ sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
 import envs  # noqa: E402
 import train as advjax_train  # noqa: E402
 from envs.brax_env import BraxAdapter  # noqa: E402
-from advjax.players import normalize_obs  # noqa: E402
+from advjax.training.players import normalize_obs  # noqa: E402
 
 GPU_PRESET = advjax_train.PRESETS["gpu"]
 

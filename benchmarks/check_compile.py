@@ -1,4 +1,4 @@
-"""Compile and run time of train.py's target check (advjax.evaluation.make_target_check), or of its training
+"""Compile and run time of train.py's target check (advjax.training.target.make_target_check), or of its training
 chunk, for a task and preset.
 
     python benchmarks/check_compile.py --task DClawTurnFixed --preset cpu --episodes 16 --out check.json
@@ -23,7 +23,7 @@ import sys
 import time
 
 sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
-from advjax import cpu_pool  # noqa: E402
+from advjax.run import cpu_pool  # noqa: E402
 
 
 def rollout_scans(jaxpr, length: int) -> int:
@@ -46,7 +46,7 @@ def time_chunk(env, cfg, run: bool = True) -> dict:
     import jax
     import numpy as np
 
-    from advjax.training import make_trainer
+    from advjax.training.trainer import make_trainer
 
     tr = make_trainer(env, cfg)
     init = jax.jit(tr.init) if run else lambda k: jax.eval_shape(tr.init, k)  # the compile needs no buffer
@@ -91,12 +91,13 @@ def main(argv=None) -> dict:
 
     import envs
     from advjax.config import preset_config
-    from advjax.evaluation import device_name, make_target_check
-    from advjax.training import make_trainer
+    from advjax.evaluation.evaluators import device_name
+    from advjax.training.target import make_target_check
+    from advjax.training.trainer import make_trainer
 
     cfg = dataclasses.replace(preset_config(args.preset, args.task), algo=args.algo)
     if args.policies:
-        from advjax import runs
+        from advjax.io import runs
 
         pro = runs.load_all(args.policies)[0]
         stats = runs.pair_stats(pro, pro.adversary)
@@ -135,8 +136,9 @@ def main(argv=None) -> dict:
     if args.batch_probe:
         import jax.numpy as jnp
 
-        from advjax.evaluation import UNDISTURBED_ALPHA, make_evaluator
-        from advjax.players import Lineup
+        from advjax.training.target import UNDISTURBED_ALPHA
+        from advjax.evaluation.evaluators import make_evaluator
+        from advjax.training.players import Lineup
 
         evaluator, a = make_evaluator(env, Lineup.of(cfg), args.episodes), cfg.target_alpha
         for alphas in ([a], [UNDISTURBED_ALPHA, a], [UNDISTURBED_ALPHA, a, a]):

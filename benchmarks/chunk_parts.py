@@ -4,7 +4,7 @@
 
 Whether a late chunk is slower than an early one because of the state it starts from (the policies, their
 temperature, a full replay buffer) or because of the machine: one learner's `updates_per_rollout` updates
-(`advjax.training.learn`, sampling from the replay included) and one training rollout of `num_envs` envs
+(`advjax.training.trainer.learn`, sampling from the replay included) and one training rollout of `num_envs` envs
 (the training disturbance, both policies sampling) are jitted once and timed on both states, in turns
 (fresh, trained, fresh, trained), each the best and the worst of `--repeats` calls after a compiling one.
 `--chunk` also times one whole training chunk (`Trainer.train_chunk`, compiled once) from each state, once.
@@ -20,7 +20,7 @@ import sys
 import time
 
 sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
-from advjax import cpu_pool  # noqa: E402
+from advjax.run import cpu_pool  # noqa: E402
 
 
 def timed(call, state, repeats: int) -> dict:
@@ -44,8 +44,9 @@ def main(argv=None) -> dict:
     cpu_pool.configure()
     import jax
 
-    from advjax import checkpoint, training
-    from advjax.runs import make_env
+    from advjax.io import checkpoint
+    from advjax.training import trainer as training
+    from advjax.io.runs import make_env
     from advjax.types import Role
 
     cfg, options = checkpoint.read_config(args.run_dir)

@@ -1,9 +1,9 @@
-"""The CPU hang that advjax.cpu_pool avoids, reproduced, and what its remedy costs.
+"""The CPU hang that advjax.run.cpu_pool avoids, reproduced, and what its remedy costs.
 
     python benchmarks/cpu_pool_hang.py --batches 512 1024 2048 --timeout 30 --out DIR
 
 Part 1, each case in a fresh process under both pools (ADVJAX_CPU_POOL=all: XLA's default, one thread per CPU;
-one: advjax.cpu_pool's single thread): a jitted scan of 20 steps, each with two independent batched Cholesky
+one: advjax.run.cpu_pool's single thread): a jitted scan of 20 steps, each with two independent batched Cholesky
 factorisations of 10 x 10 matrices (the shape of D'Claw's constraint Hessian in MJX's Newton solver),
 `batch` matrices each. A case that does not finish within --timeout seconds is reported as a hang.
 
@@ -27,7 +27,7 @@ sys.path.insert(0, ROOT)
 
 
 def child(batch: int) -> None:
-    from advjax import cpu_pool
+    from advjax.run import cpu_pool
 
     cpu_pool.configure()
     import jax
@@ -50,7 +50,7 @@ def child(batch: int) -> None:
 
 def pool_env(pool: str) -> dict:
     """This process's environment for a CPU-only child under `pool` ("all" or "one")."""
-    from advjax import cpu_pool
+    from advjax.run import cpu_pool
 
     return {**os.environ, cpu_pool.ENV_VAR: pool, "JAX_PLATFORMS": "cpu"}
 

@@ -31,7 +31,7 @@ import jax
 sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
 import envs  # noqa: E402
 import train  # noqa: E402
-from advjax import cpu_pool  # noqa: E402
+from advjax.run import cpu_pool  # noqa: E402
 
 
 def make_rollout(env, steps):
@@ -100,7 +100,7 @@ def gpu_preset_config(task: str, batch: int, episode_length: int):
 
 def measure_rollout(env, cfg, repeats=2):
     """Env steps/s of one training rollout (reset + one episode, both policies sampling) of cfg.num_envs envs."""
-    from advjax.training import make_trainer
+    from advjax.training.trainer import make_trainer
 
     trainer = make_trainer(env, cfg)
     ts = jax.jit(trainer.init)(jax.random.key(0))
@@ -137,7 +137,7 @@ def main(argv=None):
                    help="also time the training rollout (gpu preset, both policies acting) at every batch size")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
-    cpu_pool.configure()  # on a CPU, a one-thread XLA pool (advjax.cpu_pool; ADVJAX_CPU_POOL=all keeps all)
+    cpu_pool.configure()  # on a CPU, a one-thread XLA pool (advjax.run.cpu_pool; ADVJAX_CPU_POOL=all keeps all)
     results = {"device": str(jax.devices()[0].device_kind), "platform": platform.platform(),
                "jax": jax.__version__, "task": args.task, "impl": args.impl, "rows": []}
     print(f"device: {results['device']}  task: {args.task}  impl: {args.impl}", flush=True)

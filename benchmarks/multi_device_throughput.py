@@ -27,10 +27,10 @@ import jax
 
 sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
 import envs  # noqa: E402
-from advjax.sac import SACConfig  # noqa: E402
-from advjax.sharding import make_mesh, shard_train_state  # noqa: E402
+from advjax.agents.sac import SACConfig  # noqa: E402
+from advjax.training.sharding import make_mesh, shard_train_state  # noqa: E402
 from advjax.config import TrainConfig
-from advjax.training import make_trainer  # noqa: E402
+from advjax.training.trainer import make_trainer  # noqa: E402
 
 
 def base_config(args) -> TrainConfig:

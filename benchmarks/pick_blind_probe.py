@@ -25,10 +25,10 @@ def probe(path: str, episodes: int, seed: int = 0) -> dict:
     import jax.numpy as jnp
 
     import envs
-    from advjax import runs
+    from advjax.io import runs
     from advjax.config import SACConfig
-    from advjax.sac import make_sac
-    from advjax.players import normalize_obs
+    from advjax.agents.sac import make_sac
+    from advjax.training.players import normalize_obs
 
     pol = runs.load(path)
     if pol.task != "DoubleArmPick":

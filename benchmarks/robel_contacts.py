@@ -1,6 +1,6 @@
 """Which contacts occur in ROBEL's own D'Claw model, and how often: the measurement behind the env's pairs.
 
-Runs DClawTurnFixed's task logic on ROBEL 0.1.2's original model in MuJoCo C (`advjax.sim2sim`, model
+Runs DClawTurnFixed's task logic on ROBEL 0.1.2's original model in MuJoCo C (`advjax.evaluation.sim2sim`, model
 "robel"; fetch it with `python -m envs.robel`) under uniform random actions and under exported protagonists
 with uniform noise and their co-trained adversaries, and counts after every physics substep which pairs of
 collision geoms are in contact (MuJoCo's contact list, which includes pairs within the 0.5 mm margin).
@@ -121,8 +121,8 @@ class CullingRanks:
 
 
 def run_condition(policy, source, alpha, adversary, episodes, seed, counter, model="robel"):
-    from advjax import sim2sim
-    from advjax.disturbance import Disturbance
+    from advjax.evaluation import sim2sim
+    from advjax.training.disturbance import Disturbance
 
     results = []
     for e in range(episodes):
@@ -162,7 +162,7 @@ def main(argv=None):
                    help="instead: on advjax's model (faithful, MuJoCo C), the worst culling rank of a touching "
                         "pair per geom-type group (what the fast profile's max_geom_pairs must exceed)")
     args = p.parse_args(argv)
-    from advjax.policy import load_policy
+    from advjax.io.policy import load_policy
     from envs import robel
 
     try:

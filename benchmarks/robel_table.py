@@ -28,9 +28,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 def run_cell(cell) -> dict:
     """One disturbed cell on ROBEL's model: the row with its `robel` success rate."""
-    from advjax.disturbance import Disturbance
-    from advjax.policy import load_policy
-    from advjax.sim2sim import mujoco_c_episodes
+    from advjax.training.disturbance import Disturbance
+    from advjax.io.policy import load_policy
+    from advjax.evaluation.sim2sim import mujoco_c_episodes
 
     row, pro_path, adv_path, seed, adv_deterministic = cell
     adv = load_policy(adv_path) if adv_path else None
@@ -81,7 +81,7 @@ def floor_of(rows) -> float:
 def over_runs(rows) -> list:
     """Per (source, alpha), both models' success over the table's policies (its seeds): spread() of the MJX
     and of the ROBEL rates and of each policy's gap |ROBEL - MJX|, in table order."""
-    from advjax.evaluation import spread
+    from advjax.evaluation.stats import spread
 
     cells = {}
     for r in rows:
@@ -94,7 +94,7 @@ def over_runs(rows) -> list:
 
 def format_over_runs(cells) -> str:
     """over_runs() as a Markdown table: MJX and ROBEL per cell, each as evaluate.py's seed cells."""
-    from advjax.evaluation import SPREAD_HEADER, spread_cell
+    from advjax.evaluation.tables import SPREAD_HEADER, spread_cell
 
     lines = [f"| disturbance | alpha | policies | MJX: {SPREAD_HEADER} | ROBEL's model | mean abs diff |",
              "|---|---:|---:|---|---|---:|"]

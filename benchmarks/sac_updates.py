@@ -6,7 +6,7 @@
 What one "update" is, for each row (obs size 21, action size 9, hidden (256, 256) for the actor and each of
 the two critics unless `--hidden` says otherwise, Adam lr 3e-4 everywhere, as in DClawTurnFixed):
 
-  * `advjax`: `advjax.sac.make_sac(21, 9, SACConfig(...)).update(state, batch, key)`: critic step, actor
+  * `advjax`: `advjax.agents.sac.make_sac(21, 9, SACConfig(...)).update(state, batch, key)`: critic step, actor
     step (on the freshly updated critics), temperature step, Polyak target update.
   * `advjax+LN`: the same with `layer_norm=True` (LayerNorm in the critic hidden layers), as the `gpu`
     preset of train.py uses.
@@ -61,7 +61,7 @@ import optax
 
 sys.path.insert(0, __file__.rsplit("/benchmarks/", 1)[0])
 from advjax.config import SACConfig
-from advjax.sac import make_sac  # noqa: E402
+from advjax.agents.sac import make_sac  # noqa: E402
 from advjax.types import Transition
 
 OBS_SIZE, ACTION_SIZE, HIDDEN, LR, GAMMA = 21, 9, (256, 256), 3e-4, 0.99

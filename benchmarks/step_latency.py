@@ -353,7 +353,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, help="folder for records.jsonl (appended) and trace_summary.json")
     args = p.parse_args(argv)
 
-    from advjax import cpu_pool
+    from advjax.run import cpu_pool
 
     cpu_pool.configure()
     import jax

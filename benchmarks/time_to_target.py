@@ -32,7 +32,7 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from advjax import checkpoint  # noqa: E402  (the project's config reader, after the path above)
+from advjax.io import checkpoint
 from advjax.config import TrainConfig  # noqa: E402
 COMMON = ["--task", "DClawTurnFixed", "--algo", "adv-sac", "--alpha", "0.6", "--stop-at-target", "--no-save-buffer",
           "--quiet"]

@@ -17,7 +17,7 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from advjax.plots import alpha_sweep_seeds_figure  # noqa: E402
+from advjax.evaluation.plots import alpha_sweep_seeds_figure  # noqa: E402
 
 SOURCES = [
     "results/dclaw_pop_contacts_h200/common_adv_cpu/table1_pop_adv_sac_cpu100_seeds.json",

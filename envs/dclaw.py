@@ -213,7 +213,7 @@ class DClawTurnFixed:
 
     def c_model(self) -> mujoco.MjModel:
         """A copy of `mj_model` (profile applied) with the config's task parameters written in as
-        `model_with(default_params())` writes them into the MJX model, for MuJoCo C (advjax.sim2sim)."""
+        `model_with(default_params())` writes them into the MJX model, for MuJoCo C (advjax.evaluation.sim2sim)."""
         m = copy.deepcopy(self.mj_model)
         c, vb = self.config, self.valve_body
         m.dof_damping[self.valve_dof] = c.valve_damping

@@ -1,10 +1,10 @@
-"""advjax.cpu_pool: the one-thread XLA CPU pool that keeps large CPU batches from hanging."""
+"""advjax.run.cpu_pool: the one-thread XLA CPU pool that keeps large CPU batches from hanging."""
 
 import os
 
 import pytest
 
-from advjax import cpu_pool
+from advjax.run import cpu_pool
 from benchmarks import cpu_pool_hang
 
 TWO_CPUS = hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) >= 2

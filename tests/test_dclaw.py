@@ -281,7 +281,7 @@ def test_importing_the_packages_prints_nothing():
     import subprocess
     import sys
 
-    done = subprocess.run([sys.executable, "-c", "import envs, advjax.training"], capture_output=True, text=True,
+    done = subprocess.run([sys.executable, "-c", "import envs, advjax.training.trainer"], capture_output=True, text=True,
                           cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert done.returncode == 0 and done.stdout == ""
 

@@ -19,7 +19,7 @@ from dynamixel_sdk import (COMM_RX_TIMEOUT, COMM_SUCCESS, GroupBulkRead, GroupSy
                            PacketHandler)
 
 import envs
-from advjax import disturbance as jax_disturbance
+from advjax.training import disturbance as jax_disturbance
 from advjax.deploy import calibration as cal
 from advjax.deploy import plot, protocol, task
 from advjax.deploy.__main__ import DISTURBANCES, main
@@ -29,8 +29,8 @@ from advjax.deploy.reset import ResetConfig, ResetFailed, scripted_reset
 from advjax.deploy.runner import Deployment, JsonlLog, summarize
 from advjax.deploy.safety import SafetyLimits, SafetyStop
 from advjax.deploy.sim_bus import SIM_MODEL_NUMBER, SimDClaw, SimOptions, SimPortHandler
-from advjax.networks import Actor
-from advjax.policy import export_policy, load_policy
+from advjax.agents.networks import Actor
+from advjax.io.policy import export_policy, load_policy
 from envs.core import apply_profile
 from envs.dclaw import HALF_RANGE, PROFILES, RESET_POSE, XML_PATH, action_to_ctrl
 

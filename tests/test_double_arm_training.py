@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import train as train_cli
-from advjax import her
+from advjax.agents import her
 from advjax.config import SACConfig
 from advjax.config import TrainConfig
 
@@ -149,7 +149,7 @@ def test_each_agent_normalises_with_statistics_of_its_own_view(runs):
 def test_normaliser_floors_std_and_clips():
     from brax.training.acme.running_statistics import NestedMeanStd
 
-    from advjax.players import normalize_obs
+    from advjax.training.players import normalize_obs
 
     stats = NestedMeanStd(mean=np.array([1.0, 0.0, 0.0], np.float32), std=np.array([0.5, 1e-6, 2.0], np.float32))
     x = np.array([[2.0, 0.001, 100.0], [0.0, -1.0, -4.0]], np.float32)
@@ -159,9 +159,9 @@ def test_normaliser_floors_std_and_clips():
 
 @pytest.mark.slow
 def test_exports_carry_each_agents_normaliser_and_match_jax(runs, tmp_path):
-    from advjax import checkpoint
-    from advjax.policy import load_policy
-    from advjax.players import normalize_obs
+    from advjax.io import checkpoint
+    from advjax.io.policy import load_policy
+    from advjax.training.players import normalize_obs
 
     cfg, ts, _, env, _ = runs["adv-sac"]
     tr, _ = runs["adv-sac/trainer"]
@@ -182,7 +182,7 @@ def test_exports_carry_each_agents_normaliser_and_match_jax(runs, tmp_path):
 
 @pytest.mark.slow
 def test_evaluation_refuses_to_pair_normalised_and_raw_policies(runs, tmp_path):
-    from advjax.runs import UsageError, load, pair_stats
+    from advjax.io.runs import UsageError, load, pair_stats
 
     pro = load(str(runs["adv-sac/trainer"][1]))
     sac = load(str(runs["sac/trainer"][1]))
@@ -197,7 +197,7 @@ def test_evaluation_refuses_to_pair_normalised_and_raw_policies(runs, tmp_path):
 
 def test_config_errors_are_one_line():
     import envs
-    from advjax.training import make_trainer
+    from advjax.training.trainer import make_trainer
 
     with pytest.raises(ValueError, match="unknown schedule"):
         arm_config(schedule="sometimes")

@@ -6,11 +6,13 @@ import os
 
 import pytest
 
-from advjax import checkpoint, cli, runs
+from advjax.io import checkpoint
+from advjax.run import cli
+from advjax.io import runs
 from advjax.errors import DataError, InputError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TOOLS = {"advjax/cli.py", "advjax/deploy/__main__.py"}  # the command-line layer: parsers and exit codes
+TOOLS = {"advjax/run/cli.py", "advjax/deploy/__main__.py"}  # the command-line layer: parsers and exit codes
 
 
 def test_no_library_module_raises_the_command_line_error_or_imports_the_cli_for_it():
@@ -23,7 +25,7 @@ def test_no_library_module_raises_the_command_line_error_or_imports_the_cli_for_
         for node in ast.walk(tree):
             if isinstance(node, ast.Name) and node.id == "UsageError":
                 offenders.append(f"{rel}:{node.lineno}")
-            if isinstance(node, ast.ImportFrom) and node.module == "advjax.cli" and any(
+            if isinstance(node, ast.ImportFrom) and node.module == "advjax.run.cli" and any(
                     a.name == "UsageError" for a in node.names):
                 offenders.append(f"{rel}:{node.lineno}")
     assert not offenders, offenders

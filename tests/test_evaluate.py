@@ -9,9 +9,11 @@ import pytest
 import envs
 import evaluate
 import train as train_cli
-from advjax import report_format, reports, runs
+from advjax.evaluation import report_format
+from advjax.evaluation import reports
+from advjax.io import runs
 from advjax.errors import InputError
-from advjax.exploit import ExploitBudget
+from advjax.evaluation.exploit import ExploitBudget
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +101,7 @@ def test_bad_input_one_line_errors(tiny_run, tmp_path, capsys):
     assert f"--out {tmp_path} is a directory; give a file" in _error(capsys, [tiny_run, "--out", str(tmp_path)])
     assert "pick another --out" in _error(capsys, [tiny_run, "--out", os.path.join(tiny_run, "config.json", "e.json")])
     assert "--video" in _error(capsys, [tiny_run, "--video", os.path.join(tiny_run, "config.json")])
-    with pytest.raises(SystemExit) as e:  # argparse's own refusals: one line too (advjax.cli.Parser)
+    with pytest.raises(SystemExit) as e:  # argparse's own refusals: one line too (advjax.run.cli.Parser)
         evaluate.main([])
     err = capsys.readouterr().err
     assert e.value.code == 2 and "required: runs" in err and err.count("\n") == 1
@@ -138,9 +140,9 @@ def _export(path, task, obs_size, action_size, algo, role, mode, seed):
     import jax
     import numpy as np
 
-    from advjax.policy import export_policy
+    from advjax.io.policy import export_policy
     from advjax.config import SACConfig
-    from advjax.sac import make_sac
+    from advjax.agents.sac import make_sac
 
     params = make_sac(obs_size, action_size, SACConfig(hidden=(16, 16), critic_hidden=(16, 16))).init(
         jax.random.key(seed)).actor_params
@@ -199,7 +201,8 @@ def _policy(source, task="DClawTurnFixed", algo="adv-sac"):
 def test_video_and_sim2sim_conditions_per_source(tmp_path, monkeypatch):
     import types
 
-    from advjax import sim2sim, video
+    from advjax.evaluation import sim2sim
+    from advjax.evaluation import video
 
     calls = []
     monkeypatch.setattr(video, "write_condition_videos",
@@ -353,7 +356,7 @@ def _fake_evaluator(calls):
 def _pairing(adv=None, task="PointReach", algo="adv-sac", sources=("zero", "random", "adversary")):
     import types
 
-    from advjax.players import Lineup
+    from advjax.training.players import Lineup
 
     pro = dataclasses.replace(_policy("runs/p", task, algo), actor_params="pro", env_steps=400, seed=3)
     return reports.Pairing(pro, adv, Lineup(), types.SimpleNamespace(), None, False, tuple(sources))
@@ -418,7 +421,7 @@ def test_pair_drops_the_missing_adversary_and_checks_the_pairing(capsys):
 
 def test_compiled_shares_evaluators_and_exploiters_across_training_alphas(monkeypatch):
     from advjax.config import TrainConfig
-    from advjax.players import Lineup
+    from advjax.training.players import Lineup
 
     made = []
     monkeypatch.setattr(reports, "make_cell_evaluator", lambda env, lineup, episodes, adversary_deterministic, workers: made.append(
@@ -441,7 +444,7 @@ def test_compiled_shares_evaluators_and_exploiters_across_training_alphas(monkey
 
 
 def test_sim2sim_robel_runs_each_cell_next_to_the_table(tmp_path, monkeypatch):
-    from advjax import sim2sim
+    from advjax.evaluation import sim2sim
 
     episodes = []
 
@@ -492,7 +495,8 @@ def test_policy_section_says_how_it_was_trained_and_holds_its_tables():
 def test_spread_is_the_sample_std_with_a_bootstrap_interval_and_its_cells_say_so():
     import numpy as np
 
-    from advjax.evaluation import format_seed_table, spread
+    from advjax.evaluation.tables import format_seed_table
+    from advjax.evaluation.stats import spread
 
     seeds = np.array([[0.4, 1.0], [0.6, 1.0], [0.8, 1.0], [1.0, 1.0]])  # [seeds, alphas]
     s = spread(seeds, axis=0)
@@ -511,7 +515,8 @@ def test_spread_is_the_sample_std_with_a_bootstrap_interval_and_its_cells_say_so
 
 
 def test_tables_of_a_fixed_reset_task_name_their_one_trajectory_cells():
-    from advjax.evaluation import aggregate_seeds, format_seed_table, format_table
+    from advjax.evaluation.stats import aggregate_seeds
+    from advjax.evaluation.tables import format_seed_table, format_table
 
     def result(seed, **kw):
         cells = {"success_once": [1.0, 0.5], "success_final": [1.0, 0.5], "return": [1.0, 0.0], "episodes": 10}
@@ -530,7 +535,7 @@ def test_tables_of_a_fixed_reset_task_name_their_one_trajectory_cells():
 def test_t_interval_keeps_its_coverage_at_few_seeds_where_the_percentile_bootstrap_does_not():
     import numpy as np
 
-    from advjax.evaluation import spread, t_interval
+    from advjax.evaluation.stats import spread, t_interval
 
     s = spread([0.2, 0.5, 0.8])
     half = 4.302652729911275 * 0.3 / np.sqrt(3)  # t_(0.975, 2) * sample std / sqrt(n)
@@ -554,7 +559,7 @@ def test_valve_curves_over_seeds_average_the_distance_to_the_target(tmp_path):
 
     import numpy as np
 
-    from advjax.evaluation import aggregate_valve_angles
+    from advjax.evaluation.stats import aggregate_valve_angles
     from envs import dclaw
 
     def valve(seed, error, algo="adv-sac"):
@@ -583,7 +588,7 @@ def test_tables_and_exports_are_written_whole_an_interrupted_write_keeps_the_pre
     import numpy as np
 
     from advjax import files
-    from advjax.policy import export_policy, load_policy
+    from advjax.io.policy import export_policy, load_policy
 
     out = str(tmp_path / "t.json")
     report_format.write_tables(out, [], [], [])

@@ -10,8 +10,8 @@ import pytest
 
 import evaluate
 import train as train_cli
-from advjax import reports
-from advjax.evaluation import evaluate_policies, make_evaluator
+from advjax.evaluation import reports
+from advjax.evaluation.evaluators import evaluate_policies, make_evaluator
 
 ALPHAS = "0,0.5"  # two amplitudes: zero once, random and adversary at 0.5 (alpha 0 of each is the zero cell)
 
@@ -120,7 +120,7 @@ def test_default_results_file_never_replaces_a_file_evaluate_did_not_write(tiny_
 
 
 def test_plan_runs_zero_once_and_alpha_zero_as_zero():
-    from advjax.evaluation import cell_of, plan_cells
+    from advjax.evaluation.evaluators import cell_of, plan_cells
 
     assert cell_of("random", 0.0) == cell_of("adversary", 0) == cell_of("zero", 0.8) == ("zero", 0.0)
     assert plan_cells(["zero", "random", "adversary"], [0.0, 0.05, 0.5]) == [
@@ -131,8 +131,8 @@ def test_plan_runs_zero_once_and_alpha_zero_as_zero():
 def test_cell_program_gives_the_per_source_evaluation_and_compiles_once(tiny_run):
     """The cells of one compiled program (source and alpha traced) against make_evaluator's per-source programs
     (the amplitudes vmapped): the same success numbers and returns, with one compile for the whole table."""
-    from advjax import runs
-    from advjax.evaluation import CellEvaluator
+    from advjax.io import runs
+    from advjax.evaluation.evaluators import CellEvaluator
 
     pro = runs.load(tiny_run)
     compiled = reports.Compiled(4)
@@ -157,7 +157,7 @@ def test_cell_program_gives_the_per_source_evaluation_and_compiles_once(tiny_run
 
 
 def test_cells_on_threads_give_the_same_numbers(tiny_run):
-    from advjax import runs
+    from advjax.io import runs
 
     pro = runs.load(tiny_run)
     tables = []

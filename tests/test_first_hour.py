@@ -14,7 +14,7 @@ import sys
 import pytest
 
 import train as train_cli
-from advjax import host_format
+from advjax.run import host_format
 from advjax.config import TrainConfig
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -69,7 +69,7 @@ def test_every_module_loads_mjx_through_envs_before_brax_can():
 
 def test_the_tools_print_no_import_notice():
     for argv in (["evaluate.py", "--help"], ["train.py", "--help"],
-                 ["-c", "import advjax.runs, advjax.acting, advjax.checkpoint, advjax.reports"]):
+                 ["-c", "import advjax.io.runs, advjax.training.acting, advjax.io.checkpoint, advjax.evaluation.reports"]):
         done = _run(argv)
         assert done.returncode == 0, done.stderr[-2000:]
         assert "Failed to import" not in done.stdout + done.stderr, argv
@@ -79,7 +79,7 @@ def test_the_tools_print_no_import_notice():
 
 def test_parsing_the_command_line_leaves_jax_uninitialised():
     """train.py's parser shows the device's preset in its help without starting JAX's backends: the one-thread
-    CPU pool (advjax.cpu_pool) and jax.distributed.initialize must come after parsing and before any backend."""
+    CPU pool (advjax.run.cpu_pool) and jax.distributed.initialize must come after parsing and before any backend."""
     code = ("import train; train.parse_args([]); train.make_parser(full=True).format_help(); "
             "from jax._src import xla_bridge; print(xla_bridge.backends_are_initialized())")
     done = _run(["-c", code])
@@ -177,7 +177,7 @@ def test_the_slow_compile_banner_never_reaches_stderr_and_nothing_else_is_lost(e
     one line naming what is compiling; also where the process ends with os._exit or dies (SIGABRT)."""
     code = f"""
 import os, sys
-from advjax import stderr_filter
+from advjax.run import stderr_filter
 stderr_filter.install()
 os.write(2, b"before\\n")
 os.write(2, {BANNER!r})

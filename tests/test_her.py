@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from advjax import her
+from advjax.agents import her
 
 
 def compute_reward(achieved, desired):
@@ -136,7 +136,7 @@ class _GoalEnv:
 
 
 def test_adversary_her_k_sets_the_adversarys_relabelling_apart():
-    from advjax.players import Sizes
+    from advjax.training.players import Sizes
     from advjax.config import TrainConfig
     from advjax.types import Role
     size = Sizes(obs=4, pro_action=2, adv_action=2, adv_obs=4, own_adv_obs=False, goal=3)

@@ -1,4 +1,4 @@
-"""advjax.players: policies as functions of the batched env state and a key, and the acting interface that takes
+"""advjax.training.players: policies as functions of the batched env state and a key, and the acting interface that takes
 them (on the pure-JAX toy task, cheap to compile)."""
 
 import inspect
@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 import envs
-from advjax import acting, players
+from advjax.training import acting
+from advjax.training import players
 from advjax.config import SACConfig, TrainConfig
-from advjax.players import Lineup
-from advjax.training import make_trainer
+from advjax.training.players import Lineup
+from advjax.training.trainer import make_trainer
 from advjax.types import Rollout
 
 TINY = SACConfig(hidden=(8,), critic_hidden=(8,), batch_size=4)

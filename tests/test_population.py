@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 import envs
-from advjax.population import make_population, member, member_keys
+from advjax.training.population import make_population, member, member_keys
 from advjax.config import SACConfig
 from advjax.config import TrainConfig
-from advjax.training import make_trainer
+from advjax.training.trainer import make_trainer
 
 SAC = SACConfig(hidden=(16, 16), critic_hidden=(16, 16), batch_size=64)
 
@@ -149,7 +149,7 @@ def test_evaluate_population_run_members_seed_spread_and_exploitability(tmp_path
 
 
 def test_seed_groups_need_the_same_method_alpha_and_budget():
-    from advjax.evaluation import aggregate_seeds
+    from advjax.evaluation.stats import aggregate_seeds
 
     def res(seed, env_steps, algo="adv-sac", value=1.0):
         return {"task": "T", "algo": algo, "train_alpha": 0.6, "env_steps": env_steps, "seed": seed, "run": str(seed),
@@ -164,7 +164,7 @@ def test_seed_groups_need_the_same_method_alpha_and_budget():
 
 
 def test_exploitability_over_seeds_needs_every_protagonist_under_the_same_attack():
-    from advjax.evaluation import aggregate_exploit
+    from advjax.evaluation.stats import aggregate_exploit
 
     def ex(means, budget=8, alphas=(0.5, 0.8)):
         rows = [{"alpha": a, "seeds": [0, 1, 2], "success_once": {"mean": m}, "greedy_success_once": {"mean": m / 2},

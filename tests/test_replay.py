@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from advjax.replay import ReplayState, capacity, init_replay, insert, sample
+from advjax.agents.replay import ReplayState, capacity, init_replay, insert, sample
 
 
 def _example():
@@ -120,9 +120,9 @@ def test_flat_replay_discounts_the_adversarys_window_with_its_own_gamma():
     import dataclasses
     from types import SimpleNamespace
 
-    from advjax.players import Sizes
+    from advjax.training.players import Sizes
     from advjax.config import TINY_AGENT, TrainConfig
-    from advjax.replay import flat_replay
+    from advjax.agents.replay import flat_replay
     from advjax.types import Role
 
     size = Sizes(obs=1, pro_action=1, adv_action=1, adv_obs=1, own_adv_obs=False, goal=0)

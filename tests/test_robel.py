@@ -1,4 +1,4 @@
-"""ROBEL's original D'Claw model as the reference of DClawTurnFixed's contacts (envs.robel, advjax.sim2sim).
+"""ROBEL's original D'Claw model as the reference of DClawTurnFixed's contacts (envs.robel, advjax.evaluation.sim2sim).
 
 Needs the cached model (`python -m envs.robel`, which .ci/run runs); without it the tests that load it are
 skipped locally and fail under CI.
@@ -16,8 +16,8 @@ import pytest
 from mujoco import mjx
 
 import envs
-from advjax import sim2sim
-from advjax.disturbance import Disturbance
+from advjax.evaluation import sim2sim
+from advjax.training.disturbance import Disturbance
 from envs import dclaw, robel
 
 # A pose in which the middle finger's tip sits in the thumb's fingertip plate and bracket (found by sampling
@@ -204,7 +204,7 @@ def test_evaluate_refuses_robel_without_the_cache(tmp_path, monkeypatch, capsys)
 
 
 def test_robel_gap_averages_disturbed_cells_only():
-    from advjax import reports
+    from advjax.evaluation import reports
 
     cell = lambda r, m: {"success_once": {"robel": r, "mjx": m}}  # noqa: E731
     entry = {"alphas": [0.0, 0.5, 0.8], "zero": cell([0.0] * 3, [1.0] * 3),

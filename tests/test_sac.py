@@ -9,29 +9,10 @@ import numpy as np
 import optax
 import pytest
 
-from advjax.networks import (
-    LOG_STD_MAX,
-    LOG_STD_MIN,
-    Actor,
-    Critics,
-    deterministic_action,
-    sample_tanh_gaussian,
-    tanh_gaussian_log_prob,
-)
+from advjax.agents.networks import (LOG_STD_MAX, LOG_STD_MIN, Actor, Critics, deterministic_action, sample_tanh_gaussian, tanh_gaussian_log_prob)
 from advjax.config import SACConfig
-from advjax.nstep import nstep_transitions
-from advjax.sac import (
-    actor_loss,
-    categorical_projection,
-    critic_loss,
-    critic_target,
-    fused_losses,
-    make_optimizer,
-    make_sac,
-    polyak,
-    resolve_target_entropy,
-    temperature_loss,
-)
+from advjax.agents.nstep import nstep_transitions
+from advjax.agents.sac import (actor_loss, categorical_projection, critic_loss, critic_target, fused_losses, make_optimizer, make_sac, polyak, resolve_target_entropy, temperature_loss)
 from advjax.types import Transition
 
 OBS, ACT, B = 3, 2, 8
@@ -349,7 +330,7 @@ def test_delayed_actor_and_polyak(delayed, tiny):
 
 
 def test_mean_metrics_averages_the_actors_losses_over_the_updates_that_ran_it(delayed, tiny):
-    from advjax.sac import mean_metrics
+    from advjax.agents.sac import mean_metrics
     cfg, sac, update = delayed
     state, steps = tiny[1], []
     for i in range(4):

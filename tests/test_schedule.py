@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import envs
-from advjax import training
-from advjax.training import Plan, make_plan, make_trainer
+from advjax.training import trainer as training
+from advjax.training.trainer import Plan, make_plan, make_trainer
 from advjax.types import Role
 from benchmarks.check_compile import rollout_scans
 from test_training import point_config

@@ -18,9 +18,9 @@ import pytest
 import envs
 import train as train_cli
 from advjax.config import SACConfig
-from advjax.sharding import make_mesh, shard_train_state
+from advjax.training.sharding import make_mesh, shard_train_state
 from advjax.config import TrainConfig
-from advjax.training import make_trainer
+from advjax.training.trainer import make_trainer
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_SAC = SACConfig(hidden=(16, 16), critic_hidden=(16, 16), batch_size=32, gamma=0.9, actor_lr=1e-3,
@@ -138,7 +138,7 @@ def test_mesh_helpers_on_one_device_lay_out_the_train_state_and_name_indivisible
     its values with the buffer rows as the only data-split leaves, and sizes are checked per device count."""
     from types import SimpleNamespace
 
-    from advjax import sharding
+    from advjax.training import sharding
 
     mesh = make_mesh(jax.devices()[:1])
     assert sharding.device_count(None) == sharding.device_count(mesh) == 1 and not sharding.is_sharded(mesh)

@@ -1,4 +1,4 @@
-"""advjax.sim2sim: an exported policy in MuJoCo C against the MJX env on the same model and profile.
+"""advjax.evaluation.sim2sim: an exported policy in MuJoCo C against the MJX env on the same model and profile.
 
 One MJX compile (the `fast` profile, 20-step episodes, a target angle the test policy reaches) serves every
 test; `compare` runs its real MJX loop (`mjx_success`) on those compiled functions.
@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 import envs
-from advjax import sim2sim
-from advjax.disturbance import Disturbance
-from advjax.policy import export_policy, load_policy
+from advjax.evaluation import sim2sim
+from advjax.training.disturbance import Disturbance
+from advjax.io.policy import export_policy, load_policy
 from advjax.config import SACConfig
-from advjax.sac import make_sac
+from advjax.agents.sac import make_sac
 from envs import dclaw
 from envs.dclaw import HALF_RANGE
 
@@ -98,7 +98,7 @@ def setup(tmp_path_factory):
 
 
 def mjx_rollout(setup, policy, disturbance=None):
-    """The MJX env under a NumPy policy, as advjax.sim2sim.mjx_success steps it, with full traces."""
+    """The MJX env under a NumPy policy, as advjax.evaluation.sim2sim.mjx_success steps it, with full traces."""
     s = setup["state0"]
     obs, q, r = [], [np.asarray(s.data.qpos)], []
     for _ in range(T):

@@ -14,14 +14,18 @@ import pytest
 
 import envs
 import train as train_cli
-from advjax import checkpoint, disturbance, host, runs
-from advjax.evaluation import evaluate_policies, make_evaluator, make_target_check, target_met
-from advjax.policy import load_policy
+from advjax.io import checkpoint
+from advjax.training import disturbance
+from advjax.run import host
+from advjax.io import runs
+from advjax.evaluation.evaluators import evaluate_policies, make_evaluator
+from advjax.training.target import make_target_check, target_met
+from advjax.io.policy import load_policy
 from advjax.config import SACConfig
 from advjax.config import TrainConfig
-from advjax.players import Lineup
-from advjax.population import make_population
-from advjax.training import make_trainer
+from advjax.training.players import Lineup
+from advjax.training.population import make_population
+from advjax.training.trainer import make_trainer
 
 SMALL_SAC = SACConfig(hidden=(32, 32), critic_hidden=(32, 32), batch_size=128, gamma=0.9, actor_lr=1e-3,
                       critic_lr=1e-3, temperature_lr=1e-3, init_temperature=0.05)
@@ -147,7 +151,7 @@ def test_interleaved_updates_keep_the_rollout_and_act_on_updates_within_the_epis
 
 
 def test_both_phases_run_as_one_scan_with_one_copy_of_the_physics_and_the_same_numbers():
-    from advjax import training
+    from advjax.training import trainer as training
     from advjax.types import Role
     from benchmarks.check_compile import rollout_scans
 
@@ -241,7 +245,7 @@ def test_nan_stops_training_naming_agent_and_keeps_last_checkpoint(tmp_path, mon
     cfg = point_config()
     d = str(tmp_path / "nan")
     good, *_ = train_cli.train(cfg, d, max_chunks=1, quiet=True, log=lambda *a: None)
-    import advjax.training as training
+    import advjax.training.trainer as training
 
     real = training.make_trainer
 
@@ -312,7 +316,7 @@ def test_trained_adversary_hurts_more_than_noise_of_same_alpha(learned):
 
 @pytest.mark.slow
 def test_fresh_adversary_exploits_frozen_protagonist_beyond_noise(learned):
-    from advjax.exploit import ExploitBudget, exploitability, format_exploit_table, train_adversaries
+    from advjax.evaluation.exploit import ExploitBudget, exploitability, format_exploit_table, train_adversaries
 
     cfg, ts, env = learned["sac"]
     budget = ExploitBudget(iterations=30, num_envs=16, updates_per_rollout=24, batch_size=128, hidden=(32, 32))
@@ -536,7 +540,7 @@ def test_a_recipe_run_keeps_its_exports_and_members_but_not_checkpoints(tmp_path
 
 @pytest.mark.slow
 def test_one_exploiter_serves_several_protagonists_with_one_compile(learned):
-    from advjax.exploit import ExploitBudget, Exploiter, exploitability
+    from advjax.evaluation.exploit import ExploitBudget, Exploiter, exploitability
 
     cfg, ts, env = learned["sac"]
     _, ts_adv, _ = learned["adv-sac"]
@@ -572,7 +576,7 @@ def _error(capsys, argv, code):
 
 
 def test_alpha_is_bounded_by_max_alpha_everywhere_it_is_taken():
-    from advjax.disturbance import Disturbance
+    from advjax.training.disturbance import Disturbance
     from advjax.types import MAX_ALPHA
 
     assert TrainConfig(alpha=MAX_ALPHA).alpha == 2.0 and Disturbance("random", MAX_ALPHA).alpha == 2.0
@@ -642,10 +646,10 @@ def test_cli_bad_input_fails_fast_with_one_line(capsys, tmp_path):
 
 def test_cli_warp_backend_chosen_automatically_refused_without_warp_and_sized_for_every_env(capsys, tmp_path,
                                                                                             monkeypatch):
-    from advjax import host
+    from advjax.run import backend, host
 
     with monkeypatch.context() as m:  # a machine without warp-lang
-        m.setattr(host, "has_warp", lambda: False)
+        m.setattr(backend, "has_warp", lambda: False)
         err = _error(capsys, ["--impl", "warp", "--out", str(tmp_path / "w")], 2)
         assert "--impl warp needs warp-lang" in err and "--impl jax" in err and '".[warp]"' in err
         assert not os.path.exists(tmp_path / "w")
@@ -657,7 +661,7 @@ def test_cli_warp_backend_chosen_automatically_refused_without_warp_and_sized_fo
     with pytest.raises(train_cli.UsageError, match="PointReach"):
         train_cli.env_backend("PointReach", "warp", 48, 16)
     with monkeypatch.context() as m:
-        m.setattr(host, "has_warp", lambda: True)
+        m.setattr(backend, "has_warp", lambda: True)
         # auto: JAX on a CPU and for a task without MuJoCo, Warp on a CUDA GPU with warp-lang
         assert train_cli.env_backend("DClawTurnFixed", "auto", 48, 512) == {}
         assert host.choose_impl("DClawTurnFixed", "auto")[1].startswith("no CUDA GPU")
@@ -674,7 +678,7 @@ def test_cli_warp_backend_chosen_automatically_refused_without_warp_and_sized_fo
         asked.append((task, impl, per_env, batch))
         raise train_cli.UsageError("stop")
 
-    from advjax import host
+    from advjax.run import host
 
     monkeypatch.setattr(host, "env_backend", record)  # the host loop's (train.py re-exports it)
     base = ["--impl", "warp", "--warp-contacts-per-env", "7", "--num-envs", "8"]
@@ -697,7 +701,7 @@ def test_default_preset_is_gpu_where_jax_sees_a_gpu_else_cpu_and_an_explicit_pre
 
 def test_compile_cache_directory_and_both_clis_turn_it_off(monkeypatch, tmp_path):
     import evaluate
-    from advjax import compile_cache
+    from advjax.run import compile_cache
 
     assert compile_cache.cache_dir({"JAX_COMPILATION_CACHE_DIR": "/a", "XDG_CACHE_HOME": "/x"}) == "/a"
     assert compile_cache.cache_dir({"XDG_CACHE_HOME": "/x"}) == os.path.join("/x", "advjax", "jax")
@@ -829,7 +833,7 @@ def test_unknown_physics_is_a_usage_error_and_help_lists_every_task(tmp_path, ca
     assert all(name in out for name in envs.task_names())
 
 
-# ---- flags built from the config (advjax.cli) ------------------------------------------------------------------
+# ---- flags built from the config (advjax.run.cli) ------------------------------------------------------------------
 def _flags(preset="tiny", task=None):
     """{option string: argparse action} of train.py's parser (as --help-all shows it), its help showing
     `preset`'s defaults."""
@@ -838,7 +842,7 @@ def _flags(preset="tiny", task=None):
 
 @pytest.mark.parametrize("preset,task", [("tiny", None), ("cpu", None), ("gpu", "DoubleArmPick")])
 def test_cli_defaults_are_the_presets_and_every_field_has_a_flag_with_its_comment_and_default(preset, task):
-    from advjax import cli
+    from advjax.run import cli
     from advjax.config import RunOptions
 
     assert train_cli.build_config(train_cli.parse_args(["--preset", "tiny"])) == TrainConfig()
@@ -998,7 +1002,7 @@ def test_cli_resume_takes_the_checkpoints_config_and_refuses_every_config_flag_b
 
 
 def test_exit_status_maps_each_failure_to_one_line_and_its_code(capsys):
-    from advjax import cli
+    from advjax.run import cli
 
     def raises(error):
         def body():
@@ -1063,7 +1067,7 @@ def test_a_ctrl_c_lost_in_a_gc_callback_is_raised_after_the_chunk_with_its_check
     import inspect
     import signal
 
-    from advjax import interrupts
+    from advjax.run import interrupts
 
     monkeypatch.setattr(interrupts, "PENDING", [])
 
@@ -1109,7 +1113,7 @@ def test_every_recipe_variant_of_the_time_to_target_benchmark_is_a_valid_train_p
 def test_field_comments_and_flag_types_of_any_dataclass():
     import argparse
 
-    from advjax import cli
+    from advjax.run import cli
 
     @dataclasses.dataclass(frozen=True)
     class Options:
@@ -1149,7 +1153,7 @@ def test_field_comments_and_flag_types_of_any_dataclass():
 
 def test_exploit_config_trains_adversary_phases_only_and_the_table_shows_both_adversaries():
     """The fresh adversaries' config and the exploitability table, without training them."""
-    from advjax.exploit import ExploitBudget, exploit_config, format_exploit_table, progress_chunk
+    from advjax.evaluation.exploit import ExploitBudget, exploit_config, format_exploit_table, progress_chunk
 
     cfg = point_config(schedule="simultaneous", warmup_rollouts=3, n_step=3)
     budget = ExploitBudget(iterations=3, num_envs=4, updates_per_rollout=5, batch_size=7, hidden=(8, 8))
@@ -1176,8 +1180,8 @@ def test_exploit_config_trains_adversary_phases_only_and_the_table_shows_both_ad
 
 
 def test_greedy_cells_of_a_fixed_reset_say_they_are_one_trajectory():
-    from advjax.evaluation import aggregate_exploit
-    from advjax.exploit import format_exploit_seed_table, format_exploit_table
+    from advjax.evaluation.stats import aggregate_exploit
+    from advjax.evaluation.exploit import format_exploit_seed_table, format_exploit_table
 
     s = lambda m: {"mean": m, "std": 0.0, "min": m, "max": m}  # noqa: E731
     one = {"budget": {"iterations": 2}, "episodes": 100, "greedy_one_trajectory": True,
@@ -1299,7 +1303,7 @@ def test_process_age_counts_from_the_process_start_imports_included():
     import subprocess
     import sys
 
-    code = "import time; time.sleep(0.6); from advjax import cli; print(cli.process_age())"
+    code = "import time; time.sleep(0.6); from advjax.run import cli; print(cli.process_age())"
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     age = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root,
                                check=True).stdout)

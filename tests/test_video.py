@@ -11,11 +11,11 @@ import pytest
 from PIL import Image, ImageSequence
 
 import envs
-from advjax import video
+from advjax.evaluation import video
 from advjax.config import SACConfig
 from advjax.config import TrainConfig
-from advjax.players import Lineup
-from advjax.training import make_trainer
+from advjax.training.players import Lineup
+from advjax.training.trainer import make_trainer
 
 TINY_SAC = SACConfig(hidden=(16, 16), critic_hidden=(16, 16), batch_size=16)
 T = 5  # DClaw episode length in these tests
@@ -212,11 +212,11 @@ def test_double_arm_capture_has_mocap_and_goal_and_draws_the_goal():
 
 
 def test_egl_is_used_even_when_mujoco_was_imported_first():
-    """mujoco picks its GL backend at import; with MUJOCO_GL unset and mujoco imported before advjax.video
+    """mujoco picks its GL backend at import; with MUJOCO_GL unset and mujoco imported before advjax.evaluation.video
     it would pick GLFW, which has no display here."""
     code = ("import mujoco, numpy as np\n"
             "import envs\n"
-            "from advjax import video\n"
+            "from advjax.evaluation import video\n"
             "m = envs.make('DClawTurnFixed').mj_model\n"
             "f = video.render(m, {'qpos': m.qpos0[None]}, 32, 24)\n"
             "assert f.shape == (1, 24, 32, 3) and f.std() > 0\n"

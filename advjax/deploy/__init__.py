@@ -7,6 +7,6 @@ Modules: `calibration` (IDs, control table, tick <-> SI units), `protocol` (Prot
 (the robot over the Dynamixel SDK), `sim_bus` (simulated port handler + MuJoCo physics), `task`
 (the env's observation and reward in NumPy, and the library's NumPy disturbance), `safety`, `reset`,
 `runner` (the 10 Hz loop), `plot`, `clock`. An application on top of the library: it uses `envs.dclaw`,
-`advjax.disturbance`, `advjax.policy` and, for the same policy in the MJX env, `advjax.sim2sim.mjx_success`;
+`advjax.training.disturbance`, `advjax.io.policy` and, for the same policy in the MJX env, `advjax.evaluation.sim2sim.mjx_success`;
 nothing in the library imports it.
 """

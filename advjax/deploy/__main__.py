@@ -9,8 +9,8 @@ import os
 import sys
 import time
 
-from advjax import cli
-from advjax.cli import UsageError
+from advjax.run import cli
+from advjax.run.cli import UsageError
 
 EXIT_ERROR, EXIT_USAGE, EXIT_SAFETY, EXIT_INTERRUPT = 1, 2, 3, 130
 DISTURBANCES = ("zero", "random", "adversary")  # advjax.types.SOURCES, in the order --help lists them
@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _load(path: str, what: str):
-    from advjax.policy import load_policy
+    from advjax.io.policy import load_policy
 
     if not os.path.isfile(path):
         raise UsageError(f"{what} file {path} not found")
@@ -217,7 +217,7 @@ def _report(args, policy, adversary, alpha: float, results: list, summary: dict,
 
     traces = {f"bus {r.episode}": r.valve for r in results}
     if results and (args.mjx == "on" or (args.mjx == "auto" and args.sim)):
-        from advjax.sim2sim import mjx_success
+        from advjax.evaluation.sim2sim import mjx_success
 
         physics = args.mjx_physics or policy.meta.get("physics", "fast")
         rng_mjx = np.random.default_rng(args.seed)

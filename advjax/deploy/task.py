@@ -3,7 +3,7 @@
 The observation and reward are the env's own definitions (`envs.dclaw.observe`, `task_metrics`,
 `task_reward`) run with NumPy as the array module, and the task's defaults (episode length, target angle,
 success threshold) are `envs.dclaw.DClawTurnConfig`'s, so a deployed policy sees exactly what it saw in
-training; the disturbance is the library's NumPy one (`advjax.disturbance.Disturbance`, checked against the
+training; the disturbance is the library's NumPy one (`advjax.training.disturbance.Disturbance`, checked against the
 env's JAX disturbance on the same states).
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from advjax.disturbance import Disturbance, sample_policy  # noqa: F401 - the loop's disturbance
+from advjax.training.disturbance import Disturbance, sample_policy  # noqa: F401 - the loop's disturbance
 from envs import dclaw
 
 _DEFAULTS = dclaw.DClawTurnConfig()

@@ -1,4 +1,4 @@
-"""The reports of advjax.reports as Markdown (stdout and the .md beside the JSON), and the files evaluate.py
+"""The reports of advjax.evaluation.reports as Markdown (stdout and the .md beside the JSON), and the files evaluate.py
 writes: the JSON of Table I with its .md and seed groups, and the figures' JSON and PNG."""
 
 from __future__ import annotations
@@ -7,12 +7,13 @@ import json
 import os
 import sys
 
-from advjax import plots
-from advjax.evaluation import aggregate_seeds, aggregate_valve_angles, cell_format, format_seed_table, format_table
-from advjax.exploit import format_exploit_seed_table, format_exploit_table
+from advjax.evaluation import plots
+from advjax.evaluation.stats import aggregate_seeds, aggregate_valve_angles
+from advjax.evaluation.tables import cell_format, format_seed_table, format_table
+from advjax.evaluation.exploit import format_exploit_seed_table, format_exploit_table
 from advjax.files import replace_file
-from advjax.reports import TWO_ARM_ALPHA, TWO_ARM_NAMES, TWO_ARM_TASK
-from advjax.runs import short_name
+from advjax.evaluation.reports import TWO_ARM_ALPHA, TWO_ARM_NAMES, TWO_ARM_TASK
+from advjax.io.runs import short_name
 from advjax.types import Algo, Mode, Source
 
 TABLE_SOURCES = (Source.ZERO, Source.RANDOM, Source.ADVERSARY)  # the row order of every table

@@ -7,7 +7,7 @@
 Evaluation in plain MuJoCo and deployment on hardware use this file; it holds the actor's hidden layers, its
 mean head and its log-std head (for sampling the tanh-Gaussian, e.g. a deployed adversary), the observation
 normaliser (obs_mean, obs_std: zeros and ones when training did not normalise) and a JSON header: the
-format tag, the number of hidden layers and `meta`. Training's exports (`advjax.checkpoint.export_policies`)
+format tag, the number of hidden layers and `meta`. Training's exports (`advjax.io.checkpoint.export_policies`)
 put in `meta` the task, physics profile, algo, alpha, disturbance mode, seed, iteration, env steps,
 observation size and role, and `obs_clip` (the bound of the normalised input) when training normalised.
 """
@@ -90,7 +90,7 @@ def load_policy(path: str) -> NumpyPolicy:
 
 
 def actor_params_from_export(policy: NumpyPolicy):
-    """Flax variables of `advjax.networks.Actor` rebuilt from an export, for deterministic use in JAX.
+    """Flax variables of `advjax.agents.networks.Actor` rebuilt from an export, for deterministic use in JAX.
 
     Exports written before the log-std head was saved get a zero head (std 1): use those deterministically.
     """

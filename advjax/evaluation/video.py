@@ -4,7 +4,7 @@
                                    conditions=[("zero", 0.0), ("adversary", 0.8)], episodes=2, label="advsac")
 
 `record` runs `episodes` episodes with the training code's own rollout (deterministic protagonist, as in
-`advjax.evaluation`, the same fixed key for every condition) and collects each state's qpos (and, for models
+`advjax.evaluation.evaluators`, the same fixed key for every condition) and collects each state's qpos (and, for models
 with mocap bodies, mocap_pos / mocap_quat; for goal tasks the goal) after the reset and after every step.
 `render` writes those into a plain `mujoco.MjData`, runs `mj_forward` and renders each state; `write_video`
 writes a GIF with Pillow, or an MP4 through an `ffmpeg` binary on PATH (piped raw RGB frames).
@@ -37,9 +37,9 @@ import jax  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from advjax import players  # noqa: E402
-from advjax.acting import episode_summary, make_acting  # noqa: E402
-from advjax.players import Lineup, is_goal_task  # noqa: E402
+from advjax.training import players  # noqa: E402
+from advjax.training.acting import episode_summary, make_acting  # noqa: E402
+from advjax.training.players import Lineup, is_goal_task  # noqa: E402
 
 
 
@@ -152,7 +152,7 @@ def record(env, lineup: Lineup, pro_params, adv_params, obs_stats, alpha, source
 
     Returns NumPy arrays: the captured states [episodes, T+1, ...] (qpos, and mocap_pos / mocap_quat / goal
     where the task has them; index 0 is the reset state) and the per-episode results of
-    `advjax.acting.episode_summary` [episodes] (return, success_once and success_final where reported).
+    `advjax.training.acting.episode_summary` [episodes] (return, success_once and success_final where reported).
     """
     key = (env, lineup, int(episodes), bool(adversary_deterministic))
     try:

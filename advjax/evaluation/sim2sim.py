@@ -1,7 +1,7 @@
 """Sim-to-sim transfer of DClawTurnFixed policies: MJX training physics -> plain MuJoCo C.
 
 This is the stand-in for the paper's real-robot transfer (no D'Claw here): an exported policy
-(`advjax.policy.export_policy`, run in NumPy) is evaluated in the MuJoCo C engine (`mujoco.mj_step`, float64,
+(`advjax.io.policy.export_policy`, run in NumPy) is evaluated in the MuJoCo C engine (`mujoco.mj_step`, float64,
 no JAX in the loop), and its success is reported next to the MJX env's success under the same disturbance
 (same seed, so the same random pushes). The C model is advjax's own MJCF under a physics profile (C defaults
 to `faithful`, ROBEL's settings; MJX training used `fast`), or ROBEL 0.1.2's original model with its meshes
@@ -10,12 +10,12 @@ and settings (`model="robel"`, `envs.robel`), the reference the env's contact se
 Everything task-side is the env's own: the observation, metrics and reward are `envs.dclaw.observe`,
 `task_metrics` and `task_reward` with NumPy as the array module, the action mapping is
 `envs.dclaw.action_to_ctrl(..., xp=np)` (as in the deploy loop), the disturbance is
-`advjax.disturbance.Disturbance`, and on advjax's model the profile, substep count, task parameters
+`advjax.training.disturbance.Disturbance`, and on advjax's model the profile, substep count, task parameters
 (`env.c_model()`) and reset state (`env.c_reset_data`) come from `envs.make("DClawTurnFixed", physics=...)`.
 The MJX side (`mjx_success`) steps the env with the same NumPy policy and disturbance on the host; the deploy
 CLI uses it too, next to the bus's success.
 
-    python -c "from advjax.sim2sim import compare; print(compare('run/policy_protagonist.npz', 'random', 0.6, 20))"
+    python -c "from advjax.evaluation.sim2sim import compare; print(compare('run/policy_protagonist.npz', 'random', 0.6, 20))"
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from advjax.disturbance import Disturbance, Source, host_source
+from advjax.training.disturbance import Disturbance, Source, host_source
 from envs import dclaw
 from envs.dclaw import action_to_ctrl
 
@@ -197,7 +197,7 @@ def compare(policy_path: str, source: str, alpha: float, episodes: int, adversar
     its tanh-Gaussian as in the deploy loop); each side gets its own `Disturbance` seeded with `seed`, so both
     draw the same random numbers. Bad arguments raise ValueError before any simulation runs.
     """
-    from advjax.policy import load_policy
+    from advjax.io.policy import load_policy
 
     source = host_source(source)
     if source == Source.ADVERSARY and adversary_path is None:

@@ -11,7 +11,7 @@ mean over the global batch, the gradient of the partitioned loss is the sum of p
 the same global batch and key up to float reassociation. Random numbers do not depend on the layout
 (`jax_threefry_partitionable`, the default), so the same key gives the same episodes and batches.
 
-    from advjax.sharding import make_mesh, shard_train_state
+    from advjax.training.sharding import make_mesh, shard_train_state
     mesh = make_mesh()                               # all devices (of all hosts after jax.distributed)
     trainer = make_trainer(env, cfg, mesh=mesh)      # num_envs, batch_size, buffer_capacity divisible by
     ts = shard_train_state(jax.jit(trainer.init)(key), mesh)   # the device count, else ValueError

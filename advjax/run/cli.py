@@ -1,6 +1,6 @@
 """Command-line flags built from a dataclass's fields: one flag per field, its help the field's source comment.
 
-    from advjax import cli
+    from advjax.run import cli
     from advjax.config import TrainConfig
 
     p = argparse.ArgumentParser()
@@ -147,7 +147,7 @@ def exit_now(rc: int, busy: Callable[[], bool]) -> int:
     if busy():
         sys.stdout.flush()
         sys.stderr.flush()
-        from advjax import stderr_filter  # light: what it forwards must reach the terminal before the exit
+        from advjax.run import stderr_filter  # light: what it forwards must reach the terminal before the exit
 
         stderr_filter.restore()
         os._exit(rc)

@@ -14,8 +14,8 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from advjax import her
-from advjax.nstep import nstep_transitions
+from advjax.agents import her
+from advjax.agents.nstep import nstep_transitions
 from advjax.types import Objective, Replay, Role, Stored, StoredOwnGamma, Transition
 
 PyTree = Any
@@ -95,7 +95,7 @@ def sample(state: ReplayState, key: jax.Array, batch_size: int) -> PyTree:
 
 def flat_replay(cfg, size, batch_split=lambda tree: tree) -> Replay:
     """The ring of n-step `Stored` rows (both players' actions per row) of `cfg.buffer_capacity` rows.
-    `size`: advjax.players.sizes of the run; `batch_split` lays stored rows out over a device mesh."""
+    `size`: advjax.training.players.sizes of the run; `batch_split` lays stored rows out over a device mesh."""
     if size.own_adv_obs:
         raise ValueError("the flat replay stores the protagonist's observations only; an adversary with its own "
                          "view needs a goal-conditioned task's episode buffer")

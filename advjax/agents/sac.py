@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import optax
 
 from advjax.config import SACConfig
-from advjax.networks import Actor, Critics, deterministic_action, sample_tanh_gaussian
+from advjax.agents.networks import Actor, Critics, deterministic_action, sample_tanh_gaussian
 from advjax.types import AgentState, Objective, Params, Transition
 
 Metrics = dict[str, jax.Array]

@@ -65,7 +65,7 @@ def alpha_sweep_figure(results: list[dict], path: str, metric: str = "return") -
 
 
 def alpha_sweep_seeds_figure(groups: list[dict], path: str, metric: str = "return") -> None:
-    """Fig. 4 a-c over training seeds: per group (advjax.evaluation.aggregate_seeds of the sweeps) the mean
+    """Fig. 4 a-c over training seeds: per group (advjax.evaluation.stats.aggregate_seeds of the sweeps) the mean
     over seeds against alpha, the band the 95 % bootstrap interval of that mean, dotted lines the worst and best
     seed."""
     def curve(ax, g, source, label, linestyle):
@@ -107,7 +107,7 @@ def valve_angle_figure(results: list[dict], path: str) -> None:
 
 
 def valve_angle_seeds_figure(groups: list[dict], path: str) -> None:
-    """Fig. 5 over training seeds: per group (advjax.evaluation.aggregate_valve_angles) and disturbance the
+    """Fig. 5 over training seeds: per group (advjax.evaluation.stats.aggregate_valve_angles) and disturbance the
     mean over seeds of each policy's mean distance from valve to target against time (the valve may turn either
     way to reach it), the band the 95 % bootstrap interval of that mean, dotted lines the lowest and highest seed."""
     plt = _pyplot()

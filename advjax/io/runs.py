@@ -13,13 +13,13 @@ import numpy as np
 import envs  # noqa: F401  (loads MJX quietly, before brax imports it: see advjax/__init__.py)
 from brax.training.acme.running_statistics import NestedMeanStd
 
-from advjax import checkpoint
+from advjax.io import checkpoint
 from advjax.errors import DataError, InputError
 from advjax.config import SACConfig, TrainConfig
-from advjax.players import Lineup
-from advjax.policy import actor_params_from_export, load_policy
-from advjax.population import member_name
-from advjax.training import make_trainer
+from advjax.training.players import Lineup
+from advjax.io.policy import actor_params_from_export, load_policy
+from advjax.training.population import member_name
+from advjax.training.trainer import make_trainer
 from advjax.types import Algo, ObsStats
 
 
@@ -154,7 +154,7 @@ def lineup(pro: Policy, adv: Policy | None, stats) -> Lineup:
 
 
 def attack_config(pro: Policy, normalize_obs: bool) -> TrainConfig:
-    """The TrainConfig of `pro`'s run as far as an export tells it: what fresh adversaries (advjax.exploit) are
+    """The TrainConfig of `pro`'s run as far as an export tells it: what fresh adversaries (advjax.evaluation.exploit) are
     trained from."""
     return TrainConfig(task=pro.task, physics=pro.physics, algo=pro.algo, alpha=0.0,  # alphas: the exploiter's input
                        disturbance_mode=pro.disturbance_mode, normalize_obs=normalize_obs,

@@ -5,7 +5,7 @@ Layout of a run directory:
     checkpoints/<step>/  orbax checkpoints of the whole TrainState (both agents, targets, optimiser states,
                          temperatures, replay buffer unless --no-save-buffer, counters, PRNG key), each with
                          the sha256 of its files (advjax_sha256.json), checked before it is restored or trusted
-    policy_protagonist.npz, policy_adversary.npz   small NumPy exports (advjax.policy)
+    policy_protagonist.npz, policy_adversary.npz   small NumPy exports (advjax.io.policy)
     metrics.jsonl, events.out.tfevents.*            per-iteration metrics
 """
 
@@ -23,10 +23,10 @@ import orbax.checkpoint as ocp
 from flax import serialization
 
 from advjax.files import replace_file
-from advjax.policy import export_policy
+from advjax.io.policy import export_policy
 from advjax.errors import DataError, InputError
 from advjax.config import SACConfig, TrainConfig
-from advjax.players import NORM_CLIP
+from advjax.training.players import NORM_CLIP
 from advjax.types import TrainState
 
 # Fields a resumed run may change; every other field must match the checkpoint's config.

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from advjax.config import SACConfig
-from advjax.sac import make_sac
+from advjax.agents.sac import make_sac
 from advjax.types import Mode, Source
 
 Policy = Callable[[Any, jax.Array], jax.Array]  # (batched env State, key) -> actions [B, n]
@@ -48,7 +48,7 @@ def batch_of(state) -> int:
 
 
 def actor(act: Callable, params, view: Callable, stats=None, deterministic=False) -> Policy:
-    """A SAC actor (`act`: advjax.sac.SAC.act) on `view(state)`, normalised by `stats` where given (None: raw
+    """A SAC actor (`act`: advjax.agents.sac.SAC.act) on `view(state)`, normalised by `stats` where given (None: raw
     observations); `deterministic` (static bool or traced) acts with tanh of its mean."""
 
     def policy(state, key):
@@ -91,7 +91,7 @@ def pick(index: jax.Array, policies) -> Policy:
 class Lineup:
     """What acting and evaluation need of the two learners (hashable: programs are cached by it)."""
 
-    mode: str = Mode.INTERNAL  # how the adversary's action enters the env (advjax.disturbance)
+    mode: str = Mode.INTERNAL  # how the adversary's action enters the env (advjax.training.disturbance)
     normalize_obs: bool = False  # whether both agents act on normalised observations
     protagonist: SACConfig = SACConfig()  # its networks
     adversary: SACConfig = SACConfig()  # the adversary's (its objective included, which acting ignores)
@@ -142,7 +142,7 @@ class Agents(NamedTuple):
 
     size: Sizes
     normalize: bool
-    pro_act: Callable  # advjax.sac.SAC.act of the protagonist's networks
+    pro_act: Callable  # advjax.agents.sac.SAC.act of the protagonist's networks
     adv_act: Callable
     pro_view: Callable  # batched State -> the protagonist's observation
     adv_view: Callable
@@ -166,7 +166,7 @@ class Agents(NamedTuple):
 
 
 def make_agents(env, lineup: Lineup, pro_act: Callable | None = None, adv_act: Callable | None = None) -> Agents:
-    """The lineup's policy builders on `env`; `pro_act` / `adv_act` default to advjax.sac.make_sac's of its
+    """The lineup's policy builders on `env`; `pro_act` / `adv_act` default to advjax.agents.sac.make_sac's of its
     configs."""
     size = sizes(env, lineup.mode)
     pro_act = pro_act or make_sac(size.obs, size.pro_action, lineup.protagonist).act

@@ -65,13 +65,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from advjax import sharding
-from advjax import players
-from advjax.acting import Acting, agent_input, episode_summary, init_obs_stats, make_acting, update_obs_stats
+from advjax.training import sharding
+from advjax.training import players
+from advjax.training.acting import (Acting, agent_input, episode_summary, init_obs_stats, make_acting, update_obs_stats)
 from advjax.config import TrainConfig
-from advjax.players import Agents, Lineup, is_goal_task, sizes
-from advjax.replay import make_replay
-from advjax.sac import SAC, make_sac, mean_metrics
+from advjax.training.players import Agents, Lineup, is_goal_task, sizes
+from advjax.agents.replay import make_replay
+from advjax.agents.sac import SAC, make_sac, mean_metrics
 from advjax.types import Replay, Role, Rollout, Schedule, Source, Trainer, TrainState
 
 
@@ -433,7 +433,7 @@ def make_trainer(env, cfg: TrainConfig, mesh=None, plan: Plan | None = None) -> 
     `plan` (default make_plan(cfg), the plan of cfg.schedule) says who learns after each rollout of an
     iteration.
 
-    `mesh` (advjax.sharding.make_mesh) spreads the run over its devices: env states, stored rows, the replay
+    `mesh` (advjax.training.sharding.make_mesh) spreads the run over its devices: env states, stored rows, the replay
     buffer's rows and every sampled batch are split along their leading axis, the rest is replicated. None
     (or a one-device mesh) is the single-device program.
     """

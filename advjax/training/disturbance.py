@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from advjax.networks import LOG_STD_MAX, LOG_STD_MIN
+from advjax.agents.networks import LOG_STD_MAX, LOG_STD_MIN
 from advjax.types import MODES, SOURCES, Mode, Source, alpha_problem
 
 
@@ -43,7 +43,7 @@ def adversary_action(source: str, learned: jax.Array | None, shape, key: jax.Arr
     raise ValueError(f"unknown disturbance source {source!r}; choose one of {', '.join(SOURCES)}")
 
 
-# ---- The internal disturbance on the host, in NumPy: plain-MuJoCo evaluation (advjax.sim2sim) and the deploy loop.
+# ---- The internal disturbance on the host, in NumPy: plain-MuJoCo evaluation (advjax.evaluation.sim2sim) and the deploy loop.
 _LOG_STD_OFFSET = math.log((0.0 - LOG_STD_MIN) / (LOG_STD_MAX - 0.0))
 
 
@@ -60,7 +60,7 @@ def executed_action(a_pro, a_adv, alpha: float) -> np.ndarray:
 
 
 def sample_policy(policy, obs, rng: np.random.Generator) -> np.ndarray:
-    """A sample of an exported tanh-Gaussian policy (`advjax.policy.NumpyPolicy`; its mean when the export has
+    """A sample of an exported tanh-Gaussian policy (`advjax.io.policy.NumpyPolicy`; its mean when the export has
     no log-std head)."""
     x = policy.features(obs)
     mean = x @ policy.head[0] + policy.head[1]

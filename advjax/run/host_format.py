@@ -1,4 +1,4 @@
-"""The lines a training run prints (advjax.host): per iteration, per target check, and the final line."""
+"""The lines a training run prints (advjax.run.host): per iteration, per target check, and the final line."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import shlex
 
 import numpy as np
 
-from advjax.evaluation import UNDISTURBED_ALPHA
+from advjax.training.target import UNDISTURBED_ALPHA
 
 
 def format_line(m: dict, steps_per_s: float, episode_length: int) -> str:

@@ -1,4 +1,4 @@
-"""Evaluation of trained policies under disturbances.
+"""Evaluators of trained policies under disturbances.
 
 Every condition uses the same fixed key, so two policies see the same episodes and the same noise. The
 protagonist acts deterministically (tanh of its mean). A learned adversary samples from its stochastic
@@ -9,7 +9,9 @@ Two evaluators: `make_evaluator` (training's and exploitability's: one compile p
 vmapped) and `CellEvaluator` (evaluate.py's: ONE compiled program of one cell, `episodes` episodes of one
 source at one alpha, the source and alpha its traced arguments, called once per cell from the host; zero does
 not depend on alpha and every source at alpha 0 is zero, so that cell runs once). The second compiles once per
-config instead of once per source, and shows progress between its cells (benchmarks/eval_time.py).
+config instead of once per source, and shows progress between its cells (benchmarks/eval_time.py). The model-
+mismatch grid's evaluator is here too; statistics over seeds are advjax.evaluation.stats, Markdown tables
+advjax.evaluation.tables.
 """
 
 from __future__ import annotations
@@ -22,9 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from advjax import players
-from advjax.acting import episode_summary, make_acting
-from advjax.players import Lineup
+from advjax.training import players
+from advjax.training.acting import episode_summary, make_acting
+from advjax.training.players import Lineup
 from advjax.types import Source
 
 # The paper's Table I amplitudes and 0.05, the undisturbed read: with a deterministic reset and policy, alpha 0's
@@ -231,147 +233,6 @@ def evaluate_run_state(env, ts, cfg, episodes: int, alphas=TABLE_ALPHAS, seed=0)
     return {"task": cfg.task, "algo": cfg.algo, "train_alpha": cfg.alpha, **res}
 
 
-UNDISTURBED_ALPHA = 0.05  # noise this small reads as undisturbed (alpha 0 with a deterministic reset is one episode)
-
-
-def make_target_check(env, cfg, episodes: int, population: bool = False):
-    """(pro_params, adv_params, obs_stats) -> success_once rates of the protagonist, one fixed key, as a dict:
-    "undisturbed" (uniform noise at UNDISTURBED_ALPHA), "noise" (uniform noise at cfg.target_alpha) and, for
-    Adv-SAC, "adversary" (the run's own adversary, sampling, at cfg.target_alpha): the episodes of
-    make_evaluator's, the conditions vmapped in one rollout, so one env step compiles. One jitted call; with
-    `population`, vmapped over a leading member axis of the parameters (each rate then [members])."""
-    rollout = make_acting(env, cfg.disturbance_mode, episodes).rollout
-    agents = players.make_agents(env, Lineup.of(cfg))
-    key = jax.random.key(0)
-    names = ["undisturbed", "noise"] + (["adversary"] if cfg.algo == "adv-sac" else [])
-    alphas = jnp.asarray([UNDISTURBED_ALPHA, cfg.target_alpha, cfg.target_alpha][:len(names)], jnp.float32)
-    learned = jnp.asarray([False, False, True][:len(names)])
-
-    def check(pro_params, adv_params, obs_stats):
-        pro = agents.protagonist(pro_params, obs_stats, deterministic=True)
-        noise = players.uniform(agents.size.adv_action)
-
-        def rate(alpha, use_adversary):
-            disturbance = (players.choose(use_adversary, agents.adversary(adv_params, obs_stats), noise)
-                           if cfg.algo == "adv-sac" else noise)
-            return episode_summary(rollout(pro, disturbance, alpha, key))["success_once"].mean()
-
-        rates = jax.vmap(rate)(alphas, learned)
-        return {name: rates[i] for i, name in enumerate(names)}
-
-    return jax.jit(jax.vmap(check) if population else check)
-
-
-def target_met(cfg, rates: dict) -> np.ndarray:
-    """Whether the check's `rates` reach the bar of `cfg` (target_noise_success and, where the run has an
-    adversary, target_adversary_success), per member (a bool array; shape [] for a lone run). False where
-    the bar has no condition at all."""
-    bars = [("noise", cfg.target_noise_success), ("adversary", cfg.target_adversary_success)]
-    bars = [(name, bar) for name, bar in bars if bar is not None and name in rates]
-    met = np.ones(np.shape(rates["noise"]), bool) if bars else np.zeros(np.shape(rates["noise"]), bool)
-    for name, bar in bars:
-        met &= np.asarray(rates[name]) >= bar
-    return met
-
-
-def cell_format(metric: str):
-    """How a table cell shows `metric`: success rates as whole percent, everything else with one decimal."""
-    return (lambda v: f"{100 * v:.0f}%") if metric.startswith("success") else (lambda v: f"{v:.1f}")
-
-
-BOOTSTRAP_RESAMPLES = 10_000  # resamples of the seeds behind every 95 % interval of spread()
-
-
-def spread(values, axis=None) -> dict:
-    """The spread of `values` over `axis` (all of them by default), as floats or lists: mean, std (the SAMPLE
-    std, ddof 1; 0 for a single value), ci95_low / ci95_high (a 95 % percentile bootstrap interval of the mean:
-    BOOTSTRAP_RESAMPLES resamples with replacement along `axis`, a fixed generator), ci95_t_low / ci95_t_high
-    (Student's t interval of the mean, t_interval), min, max and n (how many values each statistic is over).
-
-    At a few seeds the percentile bootstrap is narrower than its name: for normal values it covers the mean
-    about 75 % of the time at 3 values, 86 % at 5 and 91 % at 10 (tests/test_evaluate.py simulates it), since
-    it never reaches outside [min, max]. The t interval keeps 95 % there; compare methods with it."""
-    v = np.asarray(values, np.float64)
-    if axis is None:
-        v, axis = v.reshape(-1), 0
-    v = np.moveaxis(v, axis, 0)
-    n = v.shape[0]
-    picks = np.random.default_rng(0).integers(0, n, size=(BOOTSTRAP_RESAMPLES, n))
-    means = v[picks].mean(axis=1)  # [resamples, ...]
-    std = v.std(0, ddof=1) if n > 1 else np.zeros(v.shape[1:])
-    t_low, t_high = t_interval(v.mean(0), std, n)
-    out = {"mean": v.mean(0), "std": std,
-           "ci95_low": np.percentile(means, 2.5, axis=0), "ci95_high": np.percentile(means, 97.5, axis=0),
-           "ci95_t_low": t_low, "ci95_t_high": t_high, "min": v.min(0), "max": v.max(0)}
-    return {**{k: np.asarray(x).tolist() for k, x in out.items()}, "n": int(n)}
-
-
-def t_interval(mean, std, n: int, level: float = 0.95):
-    """Student's t interval of the mean of n values with this mean and sample std: mean -+ t_(n-1) std / sqrt(n);
-    a single value is its own interval. Works from a spread() dict's mean, std and n alone."""
-    from scipy import stats
-
-    mean, std = np.asarray(mean, np.float64), np.asarray(std, np.float64)
-    if n < 2:
-        return mean, mean
-    half = stats.t.ppf(0.5 + level / 2, n - 1) * std / np.sqrt(n)
-    return mean - half, mean + half
-
-
-SPREAD_HEADER = ("mean +- sample std (95 % bootstrap interval of the mean; narrow at few seeds, the JSON has the t "
-                 "interval) [min, max]")
-
-
-def format_spread(mean, std, lo, hi, percent: bool = True, ci=None) -> str:
-    """`mean +- std (ci_low-ci_high) [min, max]` (the interval only where `ci` is given), rates in whole
-    percent."""
-    if percent:
-        interval = f" ({100 * ci[0]:.0f}-{100 * ci[1]:.0f})" if ci is not None else ""
-        return f"{100 * mean:.0f}% +- {100 * std:.0f}{interval} [{100 * lo:.0f}, {100 * hi:.0f}]"
-    interval = f" ({ci[0]:.1f} to {ci[1]:.1f})" if ci is not None else ""
-    return f"{mean:.1f} +- {std:.1f}{interval} [{lo:.1f}, {hi:.1f}]"
-
-
-def spread_cell(s: dict, percent: bool = True) -> str:
-    """format_spread of a spread() dict of floats (its interval where it has one)."""
-    ci = (s["ci95_low"], s["ci95_high"]) if "ci95_low" in s else None
-    return format_spread(s["mean"], s["std"], s["min"], s["max"], percent, ci)
-
-
-def spread_cells(s: dict, percent: bool = True) -> list[str]:
-    """spread_cell of every entry of a spread() dict of lists (one cell per alpha)."""
-    keys = [k for k in ("mean", "std", "min", "max", "ci95_low", "ci95_high") if k in s]
-    return [spread_cell({k: s[k][i] for k in keys}, percent) for i in range(len(s["mean"]))]
-
-
-def one_trajectory_note(results: dict) -> str:
-    """The line under a table of a fixed-reset task ('' otherwise) naming its cells that are one trajectory
-    repeated (the protagonist acts deterministically; nothing else draws a random number there)."""
-    if not results.get("deterministic_reset"):
-        return ""
-    cells = ["the zero row"] + (["every alpha=0 cell"] if 0 in results.get("alphas", ()) else [])
-    if results.get("adversary_deterministic") and "adversary" in results:
-        cells.append("the adversary row (a deterministic adversary)")
-    named = f"{', '.join(cells[:-1])} and {cells[-1]}" if len(cells) > 1 else cells[0]
-    return (f"\n{named}: one trajectory repeated per policy (fixed reset, "
-            "deterministic protagonist), its episodes apart only by batch rounding; alpha 0.05 is the undisturbed read")
-
-
-def format_table(results: dict, metric: str = "success_once", row_names: dict | None = None) -> str:
-    """A Markdown table: one row per disturbance source (named by `row_names` where given), one column per
-    alpha, and one_trajectory_note."""
-    alphas = results["alphas"]
-    lines = [f"| {results.get('algo', '')} {metric} | " + " | ".join(f"alpha={a:g}" for a in alphas) + " |",
-             "|---|" + "---|" * len(alphas)]
-    for source in ("zero", "random", "adversary"):
-        if source in results and metric in results[source]:
-            vals = results[source][metric]
-            fmt = cell_format(metric)
-            name = (row_names or {}).get(source, source)
-            lines.append(f"| {name} | " + " | ".join(fmt(v) for v in vals) + " |")
-    return "\n".join(lines) + one_trajectory_note(results)
-
-
 MISMATCH_SCALES = (0.5, 0.75, 1.0, 1.5, 2.0)  # the RARL / Tessler et al. range for mass, applied to every field
 
 
@@ -423,86 +284,3 @@ def mismatch_grid(evaluator, env, pro_params, adv_params, obs_stats, alpha, sour
         out["joint"] = {"fields": [a, b], **{k: np.asarray(v).mean(axis=1).reshape(n, n).tolist()
                                                for k, v in res.items()}}
     return out
-
-
-def aggregate_seeds(results: list, metrics=("success_once", "success_final", "return")) -> list:
-    """Mean and spread over training seeds: results of the same task, algo, training alpha and training budget
-    (env steps; e.g. the members of a population run) grouped, and per source and alpha the spread() of each
-    metric over the group's policies (sample std, bootstrap interval). Only groups of two or more policies are
-    returned."""
-    groups = {}
-    for res in results:
-        key = (res.get("task"), res.get("algo"), res.get("train_alpha"), res.get("env_steps"))
-        groups.setdefault(key, []).append(res)
-    out = []
-    for (task, algo, alpha, env_steps), members in groups.items():
-        if len(members) < 2 or any(m["alphas"] != members[0]["alphas"] for m in members):
-            continue
-        episodes = {m[s]["episodes"] for m in members for s in ("zero", "random", "adversary")
-                    if "episodes" in m.get(s, {})}
-        entry = {"task": task, "algo": algo, "train_alpha": alpha, "env_steps": env_steps,
-                 "alphas": members[0]["alphas"], "seeds": [m.get("seed") for m in members],
-                 "runs": [m.get("run") for m in members],
-                 "episodes": episodes.pop() if len(episodes) == 1 else sorted(episodes) or None,  # per cell
-                 "device": members[0].get("device"),
-                 "deterministic_reset": any(m.get("deterministic_reset") for m in members),
-                 "adversary_deterministic": any(m.get("adversary_deterministic") for m in members)}
-        for source in ("zero", "random", "adversary"):
-            if not all(source in m for m in members):
-                continue
-            entry[source] = {}
-            for metric in metrics:
-                if all(metric in m[source] for m in members):
-                    entry[source][metric] = spread([m[source][metric] for m in members], axis=0)  # per alpha
-        exploit = aggregate_exploit([m.get("exploit") for m in members])
-        if exploit:
-            entry["exploit"] = exploit
-        out.append(entry)
-    return out
-
-
-EXPLOIT_METRICS = ("success_once", "greedy_success_once")  # under the sampling and the greedy fresh adversary
-
-
-def aggregate_exploit(exploits: list) -> dict | None:
-    """Exploitability over training seeds: per alpha, the spread() over the group's protagonists of each one's
-    mean success under its fresh adversaries (sampling and greedy), and of its success under uniform noise of
-    the same alpha. None unless every protagonist was attacked at the same alphas with the same budget."""
-    if not exploits or any(e is None for e in exploits):
-        return None
-    rows = [{r["alpha"]: r for r in e["per_alpha"]} for e in exploits]
-    if any(r.keys() != rows[0].keys() for r in rows) or any(e["budget"] != exploits[0]["budget"] for e in exploits):
-        return None
-    per_alpha = []
-    for a in sorted(rows[0]):
-        cell = {"alpha": a, "adversaries": sorted({len(r[a]["seeds"]) for r in rows})}
-        for metric in EXPLOIT_METRICS:
-            cell[metric] = spread([r[a][metric]["mean"] for r in rows])
-        cell["random_success_once"] = spread([r[a]["random_success_once"] for r in rows])
-        per_alpha.append(cell)
-    return {"budget": exploits[0]["budget"], "episodes": exploits[0]["episodes"], "per_alpha": per_alpha,
-            "greedy_one_trajectory": any(e.get("greedy_one_trajectory") for e in exploits)}
-
-
-def aggregate_valve_angles(valves: list) -> list:
-    """Fig. 5 over training seeds: aggregate_seeds of each policy's mean distance-to-target curve (radians, one
-    value per step of the first alpha; the angle itself would average valves turned either way), so that per
-    group and source `valve_error` holds the spread over seeds per step."""
-    curves = [{**res, **{s: {"valve_error": res[s]["valve_error"]["mean"][0], "episodes": res[s].get("episodes")}
-                         for s in ("zero", "random", "adversary") if "valve_error" in res.get(s, {})}}
-              for res in valves]
-    return aggregate_seeds(curves, metrics=("valve_error",))
-
-
-def format_seed_table(entry: dict, metric: str = "success_once") -> str:
-    """Markdown: per source and alpha, SPREAD_HEADER over the group's seeds, one row per source."""
-    cells = f", {entry['episodes']} episodes per cell" if entry.get("episodes") else ""
-    device = f" on {entry['device']}" if entry.get("device") else ""
-    head = (f"| {entry['algo']} (train alpha {entry['train_alpha']:g}) {metric}, {len(entry['seeds'])} seeds"
-            f"{cells}{device}: {SPREAD_HEADER} | " + " | ".join(f"alpha={a:g}" for a in entry["alphas"]) + " |")
-    lines = [head, "|---|" + "---|" * len(entry["alphas"])]
-    for source in ("zero", "random", "adversary"):
-        if source in entry:
-            lines.append(f"| {source} | " + " | ".join(spread_cells(entry[source][metric],
-                                                                   metric.startswith("success"))) + " |")
-    return "\n".join(lines) + one_trajectory_note(entry)

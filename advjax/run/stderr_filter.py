@@ -16,7 +16,7 @@ forwards everything except such banners, each of which becomes one line saying w
 The filter is a process of its own, not a thread: if the tool dies (a native crash, kill -9) the filter still
 drains what the tool wrote before it died, so no error message is lost. It ignores SIGINT (Ctrl-C reaches
 the tool, whose one-line message the filter then forwards) and ends when the last writer closes its end.
-`restore()` (at exit, and in advjax.cli.exit_now before an os._exit) puts descriptor 2 back and waits for the
+`restore()` (at exit, and in advjax.run.cli.exit_now before an os._exit) puts descriptor 2 back and waits for the
 filter to drain. ADVJAX_RAW_STDERR=1 leaves stderr as it is.
 
 This module imports nothing heavy: it runs before JAX loads.

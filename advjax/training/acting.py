@@ -6,8 +6,8 @@
     episode_summary(r)["success_once"]           # [episodes]
 
 A rollout is `episodes` envs reset together with fresh keys and stepped `env.episode_length` times. Each step
-the protagonist and the disturbance (advjax.players policies: functions of the batched env state and a key)
-act, and the disturbance's action enters the env by the mode (advjax.disturbance) at amplitude `alpha`. The
+the protagonist and the disturbance (advjax.training.players policies: functions of the batched env state and a key)
+act, and the disturbance's action enters the env by the mode (advjax.training.disturbance) at amplitude `alpha`. The
 result is a time-major `Rollout` [T, episodes, ...]. `steps` runs any number of steps from given states (the
 interleaved-update trainer steps a rollout in bursts with it).
 """
@@ -22,8 +22,8 @@ import jax.numpy as jnp
 import envs  # noqa: F401  (loads MJX quietly, before brax imports it: see advjax/__init__.py)
 from brax.training.acme import running_statistics, specs
 
-from advjax import disturbance
-from advjax.players import NORM_CLIP, NORM_STD_MIN, Policy, Sizes, is_goal_task, normalize_obs, sizes, views  # noqa: F401
+from advjax.training import disturbance
+from advjax.training.players import (NORM_CLIP, NORM_STD_MIN, Policy, Sizes, is_goal_task, normalize_obs, sizes, views)  # noqa: F401
 from advjax.types import ObsStats, Rollout
 
 

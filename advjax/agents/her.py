@@ -125,7 +125,7 @@ def her_replay(env, cfg, size, batch_split=lambda tree: tree) -> Replay:
     """HER's episode buffer as the run's replay: `cfg.buffer_capacity // episode_length` episode slots, the
     goals kept apart from the observations (the env's `split_goal` / `join_goal` know its layout), samples
     relabelled with `cfg.her_k` future goals per original (the adversary's with `cfg.adversary_her_k` where set).
-    `size`: advjax.players.sizes of the run."""
+    `size`: advjax.training.players.sizes of the run."""
     T, B = env.episode_length, cfg.num_envs
     adversary_k = cfg.her_k if cfg.adversary_her_k is None else cfg.adversary_her_k
     relabel_prob = {Role.PRO: relabel_probability(cfg.her_k), Role.ADV: relabel_probability(adversary_k)}

@@ -15,17 +15,16 @@ import sys
 
 import numpy as np
 
-from advjax import sim2sim as sim2sim_lib
-from advjax import video
-from advjax.disturbance import Disturbance
-from advjax.evaluation import (CellEvaluator, evaluate_policies, make_cell_evaluator, make_mismatch_evaluator,
-                               mismatch_grid)
-from advjax.exploit import ExploitBudget, Exploiter
-from advjax.plots import TWO_ARM_CONDITIONS
-from advjax.policy import load_policy
-from advjax.players import Lineup
+from advjax.evaluation import sim2sim as sim2sim_lib
+from advjax.evaluation import video
+from advjax.training.disturbance import Disturbance
+from advjax.evaluation.evaluators import (CellEvaluator, evaluate_policies, make_cell_evaluator, make_mismatch_evaluator, mismatch_grid)
+from advjax.evaluation.exploit import ExploitBudget, Exploiter
+from advjax.evaluation.plots import TWO_ARM_CONDITIONS
+from advjax.io.policy import load_policy
+from advjax.training.players import Lineup
 from advjax.errors import InputError
-from advjax.runs import Policy, attack_config, export_path, lineup, make_env, pair_stats, short_name
+from advjax.io.runs import Policy, attack_config, export_path, lineup, make_env, pair_stats, short_name
 from advjax.types import ObsStats, Source
 
 TWO_ARM_TASK = "DoubleArmPick"  # Fig. 6: the second robot as trained adversary, random robot, locked robot
@@ -122,7 +121,7 @@ def _evaluate(ev, p: Pairing, alphas, sources, seed: int, traces: bool = False, 
 # ---- the reports -------------------------------------------------------------------------------------------
 def table(ev, p: Pairing, alphas, seed: int, progress=None) -> dict:
     """Table I: per source and alpha, the means over episodes, with what was evaluated. `progress`: see
-    advjax.evaluation.CellEvaluator.run_cells."""
+    advjax.evaluation.evaluators.CellEvaluator.run_cells."""
     res = _evaluate(ev, p, alphas, p.sources, seed, progress=progress)
     res.update(run=p.pro.source, task=p.pro.task, algo=p.pro.algo, train_alpha=p.pro.train_alpha,
                adversary_deterministic=p.adversary_deterministic, adversary_from=p.adv.source if p.adv else None,

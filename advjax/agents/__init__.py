@@ -1,0 +1,1 @@
+"""The learners: SAC (losses, updates, act), its networks, and the replay (flat n-step ring, HER episodes)."""
