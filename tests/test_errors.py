@@ -10,8 +10,8 @@ from advjax.io import checkpoint
 from advjax.run import cli
 from advjax.io import runs
 from advjax.errors import DataError, InputError
+from tests.helpers import ROOT
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOOLS = {"advjax/run/cli.py", "advjax/deploy/__main__.py"}  # the command-line layer: parsers and exit codes
 
 

@@ -16,8 +16,8 @@ import pytest
 import train as train_cli
 from advjax.run import host_format
 from advjax.config import TrainConfig
+from tests.helpers import ROOT
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _run(argv, **kw):

@@ -4,7 +4,8 @@ import ast
 import glob
 import os
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from tests.helpers import ROOT
+
 # lowest first; a module may import its own layer and those below it
 LAYERS = [
     ("base", {"advjax.types", "advjax.errors", "advjax.config", "advjax.files"}),

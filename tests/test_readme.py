@@ -12,7 +12,8 @@ import tomllib
 
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from tests.helpers import ROOT
+
 README = os.path.join(ROOT, "README.md")
 MAX_LINES = 150
 MAIN_COMMAND = "python train.py --task DClawTurnFixed --algo adv-sac --alpha 0.6"

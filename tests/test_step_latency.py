@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from tests.helpers import ROOT
+
 SCRIPT = os.path.join(ROOT, "benchmarks", "step_latency.py")
 FIELDS = ("device", "task", "impl", "profile", "num_envs", "ms_per_step", "env_steps_per_s", "compile_s",
           "timestep", "substeps", "iterations", "ls_iterations")

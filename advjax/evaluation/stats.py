@@ -15,7 +15,7 @@ def spread(values, axis=None) -> dict:
     (Student's t interval of the mean, t_interval), min, max and n (how many values each statistic is over).
 
     At a few seeds the percentile bootstrap is narrower than its name: for normal values it covers the mean
-    about 75 % of the time at 3 values, 86 % at 5 and 91 % at 10 (tests/test_evaluate.py simulates it), since
+    about 75 % of the time at 3 values, 86 % at 5 and 91 % at 10 (tests/evaluation/test_reports.py simulates it), since
     it never reaches outside [min, max]. The t interval keeps 95 % there; compare methods with it."""
     v = np.asarray(values, np.float64)
     if axis is None:

@@ -10,7 +10,7 @@ over XLA's intra-op thread pool and waits for the parts on the thread that calle
 at once (independent parts of one program do), every thread of a two-thread pool waits and nothing runs
 again: the process hangs at 0 % CPU. Seen with `train.py --num-envs 1536`, a 6-member population of 256
 envs and `evaluate.py --exploit --exploit-envs 256` on 2 cores; `benchmarks/cpu_pool_hang.py` reproduces it
-in a few lines and `tests/test_cpu_pool.py` checks the remedy.
+in a few lines and `tests/run/test_cpu_pool.py` checks the remedy.
 
 The remedy: the pool is created with a single thread, which runs such a kernel's parts itself. XLA sizes the
 pool from the CPUs the creating thread may use, so `configure()` restricts the calling thread to one CPU,

@@ -54,21 +54,6 @@ class Steps(NamedTuple):
     rollout: Rollout  # their Rollout [n, episodes, ...]
 
 
-class _Step(NamedTuple):
-    """One step's record inside the scan."""
-
-    a_pro: jax.Array
-    a_adv: jax.Array
-    reward: jax.Array
-    next_obs: jax.Array
-    terminated: jax.Array
-    metrics: dict
-    achieved_goal: Any
-    desired_goal: Any
-    adv_next_obs: Any
-    captured: Any
-
-
 class Acting(NamedTuple):
     """Pure functions stepping `episodes` envs together, built by make_acting."""
 
@@ -98,10 +83,11 @@ def make_acting(env, mode: str, episodes: int, batch_split: Callable = lambda tr
             k_pro, k_adv = jax.random.split(k)
             a_pro, a_adv = protagonist(s, k_pro), disturbance_(s, k_adv)
             s = batch_split(jax.vmap(env.step)(s, disturbance.combine(mode, a_pro, a_adv, alpha)))
-            return s, _Step(a_pro, a_adv, s.reward, s.obs, s.terminated, s.metrics,
-                            s.achieved_goal if goal_task else None, s.desired_goal if goal_task else None,
-                            adv_view(s) if size.own_adv_obs else None,
-                            jax.vmap(capture)(s) if capture is not None else None)
+            # the step's record: a Rollout row without the observations before the step (shifted in below)
+            return s, Rollout(None, a_pro, a_adv, s.reward, s.obs, s.terminated, s.metrics,
+                              s.achieved_goal if goal_task else None, s.desired_goal if goal_task else None, None,
+                              adv_view(s) if size.own_adv_obs else None,
+                              jax.vmap(capture)(s) if capture is not None else None)
 
         last, rec = jax.lax.scan(body, states, step_keys)
         captured = rec.captured
@@ -111,8 +97,7 @@ def make_acting(env, mode: str, episodes: int, batch_split: Callable = lambda tr
         shift = lambda first, nxt: jnp.concatenate([first[None], nxt[:-1]], axis=0)  # noqa: E731
         obs = shift(states.obs, rec.next_obs)
         adv_obs = shift(adv_view(states), rec.adv_next_obs) if size.own_adv_obs else None
-        return Steps(last, Rollout(obs, rec.a_pro, rec.a_adv, rec.reward, rec.next_obs, rec.terminated, rec.metrics,
-                                   rec.achieved_goal, rec.desired_goal, adv_obs, rec.adv_next_obs, captured))
+        return Steps(last, rec._replace(obs=obs, adv_obs=adv_obs, captured=captured))
 
     def rollout(protagonist: Policy, disturbance_: Policy, alpha, key, env_params=None, capture=None) -> Rollout:
         """`episodes` episodes from a synchronous reset (with the task's traced `env_params` where given)."""

@@ -1,7 +1,7 @@
 """Data-parallel training: a 4-device run equals the 1-device run; a 1-device mesh changes nothing.
 
 The 4-device check needs XLA_FLAGS before JAX starts, and conftest has already started JAX with one CPU
-device, so it runs this file as a script in a subprocess (`python tests/test_sharding.py`).
+device, so it runs this file as a script in a subprocess (`python tests/training/test_sharding.py`).
 """
 
 import dataclasses
@@ -21,8 +21,8 @@ from advjax.config import SACConfig
 from advjax.training.sharding import make_mesh, shard_train_state
 from advjax.config import TrainConfig
 from advjax.training.trainer import make_trainer
+from tests.helpers import ROOT
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_SAC = SACConfig(hidden=(16, 16), critic_hidden=(16, 16), batch_size=32, gamma=0.9, actor_lr=1e-3,
                      critic_lr=1e-3, temperature_lr=1e-3, init_temperature=0.05)
 

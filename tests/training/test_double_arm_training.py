@@ -14,6 +14,7 @@ import train as train_cli
 from advjax.agents import her
 from advjax.config import SACConfig
 from advjax.config import TrainConfig
+from tests.helpers import leaves_equal
 
 TINY_SAC = SACConfig(hidden=(32, 32), critic_hidden=(32, 32), batch_size=64, gamma=0.98)
 
@@ -24,10 +25,6 @@ def arm_config(**kw):
                 buffer_capacity=16 * 50, her_k=4, protagonist=TINY_SAC, adversary=TINY_SAC)
     base.update(kw)
     return TrainConfig(**base)
-
-
-def leaves_equal(a, b):
-    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
 
 @pytest.fixture(scope="module")

@@ -16,6 +16,7 @@ from advjax.config import SACConfig
 from advjax.config import TrainConfig
 from advjax.training.players import Lineup
 from advjax.training.trainer import make_trainer
+from tests.helpers import ROOT
 
 TINY_SAC = SACConfig(hidden=(16, 16), critic_hidden=(16, 16), batch_size=16)
 T = 5  # DClaw episode length in these tests
@@ -224,8 +225,7 @@ def test_egl_is_used_even_when_mujoco_was_imported_first():
             "print('ok', gl_context.GLContext.__module__)\n")
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY")}
     env["JAX_PLATFORMS"] = "cpu"
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "ok mujoco.egl" in out.stdout

@@ -2,7 +2,6 @@
 through train.py --impl warp. Skipped where warp-lang is not installed (the test extra installs it)."""
 
 import json
-import os
 import subprocess
 import sys
 
@@ -12,10 +11,10 @@ import numpy as np
 import pytest
 
 import envs
+from tests.helpers import ROOT
 
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(__import__("importlib").util.find_spec("warp") is None, reason="needs warp-lang")]
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 B, STEPS = 2, 5
 
 

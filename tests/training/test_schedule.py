@@ -11,7 +11,7 @@ from advjax.training import trainer as training
 from advjax.training.trainer import Plan, make_plan, make_trainer
 from advjax.types import Role
 from benchmarks.check_compile import rollout_scans
-from test_training import point_config
+from tests.helpers import point_config
 
 T = 10  # PointReach's episode length
 ROLLOUT_STEPS = 16 * T  # point_config's num_envs episodes of T steps

@@ -1,7 +1,6 @@
 """DClawTurnFixed: the spec's numbers, MJX against MuJoCo C, action mapping, rewards, batching."""
 
 import math
-import os
 
 import jax
 import jax.numpy as jnp
@@ -11,6 +10,7 @@ import pytest
 
 import envs
 from envs.dclaw import HALF_RANGE, MAX_JOINT_VEL, CONTROL_DT, RESET_POSE, action_to_ctrl
+from tests.helpers import ROOT
 
 HOLD = RESET_POSE / HALF_RANGE  # the action whose targets are the reset pose
 
@@ -282,7 +282,7 @@ def test_importing_the_packages_prints_nothing():
     import sys
 
     done = subprocess.run([sys.executable, "-c", "import envs, advjax.training.trainer"], capture_output=True, text=True,
-                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+                          cwd=ROOT)
     assert done.returncode == 0 and done.stdout == ""
 
 

@@ -33,6 +33,7 @@ from advjax.agents.networks import Actor
 from advjax.io.policy import export_policy, load_policy
 from envs.core import apply_profile
 from envs.dclaw import HALF_RANGE, PROFILES, RESET_POSE, XML_PATH, action_to_ctrl
+from tests.helpers import ROOT
 
 HOLD = RESET_POSE / HALF_RANGE  # the action whose targets are the reset pose
 
@@ -504,7 +505,7 @@ def test_cli_rejects_bad_input_with_one_line(exports, capsys, tmp_path):
 
 def test_cli_help_runs_as_module():
     out = subprocess.run([sys.executable, "-m", "advjax.deploy", "--help"], capture_output=True, text=True,
-                         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))), timeout=60)
+                         cwd=ROOT, timeout=60)
     assert out.returncode == 0
     for flag in ("--port", "--baud", "--policy", "--adversary", "--disturb", "--alpha", "--episodes", "--log-dir",
                  "--sim", "--sim-latency", "--sim-noise", "--seed"):
@@ -558,7 +559,7 @@ def test_library_does_not_import_the_deploy_application():
     import ast
     import pathlib
 
-    root = pathlib.Path(__file__).resolve().parents[1]
+    root = pathlib.Path(ROOT)
     deploy = root / "advjax" / "deploy"
     checked = 0
     for path in sorted([*(root / "advjax").rglob("*.py"), *(root / "envs").rglob("*.py")]):
