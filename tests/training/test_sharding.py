@@ -19,19 +19,16 @@ import envs
 import train as train_cli
 from advjax.config import SACConfig
 from advjax.training.sharding import make_mesh, shard_train_state
-from advjax.config import TrainConfig
 from advjax.training.trainer import make_trainer
-from tests.helpers import ROOT
+from tests.helpers import ROOT, point_config
 
 TINY_SAC = SACConfig(hidden=(16, 16), critic_hidden=(16, 16), batch_size=32, gamma=0.9, actor_lr=1e-3,
                      critic_lr=1e-3, temperature_lr=1e-3, init_temperature=0.05)
 
 
 def tiny_config(**kw):
-    base = dict(task="PointReach", algo="adv-sac", alpha=0.5, num_envs=8, iterations=4, iterations_per_chunk=2,
-                updates_per_rollout=4, buffer_capacity=256, protagonist=TINY_SAC, adversary=TINY_SAC)
-    base.update(kw)
-    return TrainConfig(**base)
+    return point_config(**{**dict(num_envs=8, updates_per_rollout=4, buffer_capacity=256, protagonist=TINY_SAC,
+                                  adversary=TINY_SAC), **kw})
 
 
 def run(env, cfg, mesh, chunks=2, keep_compiled=False):
