@@ -19,11 +19,11 @@ Params = Any  # flax variables
 
 
 class Role(enum.StrEnum):
-    """Who learns (or acts): the protagonist, the adversary, or both (the simultaneous schedule)."""
+    """Who learns (or acts): the protagonist or the adversary (a schedule's Plan says who learns after each
+    rollout, advjax.training.trainer)."""
 
     PRO = "pro"
     ADV = "adv"
-    BOTH = "both"
 
 
 class Source(enum.StrEnum):

@@ -17,7 +17,8 @@
 # tarred, xz-compressed and split into parts of PART_MIB (default 33) MiB. The last folder also holds the
 # wheels the GPU machine lacks for MJX itself, taken from .whl (which shared/tools/device-wheels.sh fills):
 # mujoco, mujoco-core, mujoco-mjx, trimesh (mujoco-studio, glfw and pyopengl only render, and are left out
-# to make room), and mujoco-warp 4.0.0 (MJX 3.17.0 runs its own vendored copy,
+# to make room), brax 0.14.2 with jaxopt, ml_collections, flask_cors and mediapy, tensorboardX (train.py imports
+# them; the machine has none: a run in 2026-12-24 stopped at that import), and mujoco-warp 4.0.0 (MJX 3.17.0 runs its own vendored copy,
 # mujoco.mjx.third_party.mujoco_warp; the wheel is installed beside it). So the last folder alone is enough
 # for a JAX-only run. MANIFEST (in every folder) holds the sha256 of the original wheels, of the joined
 # archive and of every part.
@@ -49,7 +50,9 @@ build() {
   wheel=$(ls "$dl"/warp_lang-1.19.0-*manylinux*x86_64.whl)
   mjwheel=$(ls "$dl"/mujoco_warp-4.0.0-*.whl)
   mjx_wheels=()
-  for w in mujoco-4.0.1-py3 mujoco_core-4.0.1-cp312 mujoco_mjx-3.17.0 trimesh-; do
+  # and what train.py imports beyond MJX that the GPU machine lacks (brax and its imports, tensorboardX)
+  for w in mujoco-4.0.1-py3 mujoco_core-4.0.1-cp312 mujoco_mjx-3.17.0 trimesh- brax-0.14.2 jaxopt- ml_collections- \
+           tensorboardx- flask_cors- mediapy-; do
     f=$(ls .whl/${w}*.whl 2>/dev/null | head -1)
     [ -n "$f" ] || { echo "warp_wheel.sh: .whl lacks ${w}*: run ../shared/tools/device-wheels.sh first"; exit 2; }
     mjx_wheels+=("$f")

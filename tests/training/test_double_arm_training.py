@@ -179,7 +179,8 @@ def test_exports_carry_each_agents_normaliser_and_match_jax(runs, tmp_path):
 
 @pytest.mark.slow
 def test_evaluation_refuses_to_pair_normalised_and_raw_policies(runs, tmp_path):
-    from advjax.io.runs import UsageError, load, pair_stats
+    from advjax.errors import InputError
+    from advjax.io.runs import load, pair_stats
 
     pro = load(str(runs["adv-sac/trainer"][1]))
     sac = load(str(runs["sac/trainer"][1]))
@@ -188,7 +189,7 @@ def test_evaluation_refuses_to_pair_normalised_and_raw_policies(runs, tmp_path):
     stats = pair_stats(pro, pro.adversary)
     assert stats.pro is pro.obs_mean_std and stats.adv is pro.adversary.obs_mean_std
     assert pair_stats(sac, None) is None
-    with pytest.raises(UsageError, match="normalisation"):
+    with pytest.raises(InputError, match="normalisation"):
         pair_stats(sac, pro.adversary)
 
 
