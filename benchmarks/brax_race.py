@@ -143,7 +143,7 @@ def run_advjax(args, env, gups: int, buffer_rows: int):
     log = lambda msg: (logs.append(msg), print(f"  [advjax] {msg}", flush=True))  # noqa: E731
     with tempfile.TemporaryDirectory(prefix="brax_race_advjax_") as run_dir:
         t0 = time.perf_counter()
-        ts, history, env_used, trainer = advjax_train.train(cfg, run_dir, quiet=True, log=log, devices=1,
+        ts, history, env_used, trainer, _ = advjax_train.train(cfg, run_dir, quiet=True, log=log, devices=1,
                                                             save_buffer=False)
         jax.block_until_ready(ts)
         wall = time.perf_counter() - t0

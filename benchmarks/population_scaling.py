@@ -32,7 +32,7 @@ def run(argv, members):
     lines = []
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        ts, history, env, _ = train_cli.train(cfg, os.path.join(d, "run"), save_buffer=False, quiet=True,
+        ts, history, env, *_ = train_cli.train(cfg, os.path.join(d, "run"), save_buffer=False, quiet=True,
                                               log=lines.append, members=members)
         jax.block_until_ready(ts)
         total = time.perf_counter() - t0

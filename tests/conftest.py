@@ -42,6 +42,6 @@ def learned(tmp_path_factory):
     runs = {}
     for algo in ("sac", "adv-sac"):
         cfg = point_config(algo=algo, iterations=30, iterations_per_chunk=10, updates_per_rollout=24)
-        ts, hist, env, tr = train_cli.train(cfg, str(d / algo), quiet=True, log=lambda *a: None)
+        ts, hist, env, tr, _ = train_cli.train(cfg, str(d / algo), quiet=True, log=lambda *a: None)
         runs[algo] = (cfg, ts, env)
     return runs

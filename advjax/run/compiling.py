@@ -6,7 +6,11 @@ import concurrent.futures
 import os
 import threading
 import time
+from typing import Any, NamedTuple
+
 import jax
+
+from advjax.run.compile_cache import Tally
 
 
 def shapes_of(tree):
@@ -14,6 +18,14 @@ def shapes_of(tree):
     program compiles for."""
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding,
                                                        weak_type=getattr(x, "weak_type", False)), tree)
+
+
+class Compiled(NamedTuple):
+    """A background compile's result."""
+
+    program: Any  # the compiled program
+    seconds: float  # its compilation's wall-clock
+    tally: Tally  # tracing, lowering, XLA seconds and the persistent cache's hits (advjax.run.compile_cache)
 
 
 _COMPILERS: list = []  # (thread, stop event) of every compile_in_background call of this process
@@ -33,8 +45,8 @@ def compile_workers(n_jobs: int, platform: str | None = None, cores: int | None 
 def compile_in_background(jobs, workers: int | None = None) -> list:
     """Compiles each (jitted function, example arguments) of `jobs` on daemon threads while the caller goes on
     running others: `workers` threads (default compile_workers), each taking every workers-th job in order, so
-    with one thread they compile one after another. Returns one Future per job, resolving to (compiled
-    program, seconds its compilation took) or raising what failed. The arguments' shapes are taken now, so the
+    with one thread they compile one after another. Returns one Future per job, resolving to a Compiled
+    (program, seconds, tally) or raising what failed. The arguments' shapes are taken now, so the
     caller may donate them afterwards."""
     jobs = [(fn, shapes_of(args)) for fn, args in jobs]
     futures = [concurrent.futures.Future() for _ in jobs]
@@ -48,7 +60,9 @@ def compile_in_background(jobs, workers: int | None = None) -> list:
                 continue
             t0 = time.perf_counter()
             try:
-                future.set_result((fn.lower(*args).compile(), time.perf_counter() - t0))
+                with Tally() as tally:
+                    program = fn.lower(*args).compile()
+                future.set_result(Compiled(program, time.perf_counter() - t0, tally))
             except BaseException as e:  # handed to whoever waits for it
                 future.set_exception(e)
 

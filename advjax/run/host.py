@@ -13,7 +13,6 @@ from __future__ import annotations
 from typing import Any, NamedTuple
 
 import dataclasses
-import functools
 import json
 import os
 import time
@@ -49,10 +48,6 @@ def first(x) -> int:
     return int(np.asarray(x).reshape(-1)[0])
 
 
-# ---- NaN checks ---------------------------------------------------------------------------------------------
-@functools.cache
-# ---- devices and the physics backend -------------------------------------------------------------------------
-# ---- time to target ---------------------------------------------------------------------------------------------
 # ---- setting a run up ---------------------------------------------------------------------------------------------
 def make_env(cfg: TrainConfig, opts: RunOptions):
     """(the task's env under opts.impl, the line that says which backend steps it); usage errors for options that
@@ -96,9 +91,10 @@ def initial_state(cfg: TrainConfig, opts: RunOptions, ckpts, mesh, init, log):
     return ts
 
 
-def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, log, notes=()):
+def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, log, notes=(), compiles=None):
     """A fresh run's config.json, its first line (then the lines of `notes`) and the warm-up (random actions into
-    the buffer)."""
+    the buffer), whose compile figures (and Warp's kernel cache before and after) go into `compiles`."""
+    compiles = {} if compiles is None else compiles
     members, run_dir = opts.members, opts.run_dir
     if primary:
         options = {"save_buffer": opts.save_buffer, "impl": choose_impl(cfg.task, opts.impl)[0]}
@@ -114,14 +110,22 @@ def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, 
         f"{b['adv_updates']:,} updates{' per member' if members else ''}, into {run_dir}, on {device_name()}")
     for note in notes:
         log(note)
-    t0 = time.perf_counter()
-    ts = jax.block_until_ready(jax.jit(warmup, donate_argnums=0)(ts))
+    t0, kernels_before = time.perf_counter(), compile_cache.warp_kernel_modules()
+    with compile_cache.Tally() as tally:
+        ts = jax.block_until_ready(jax.jit(warmup, donate_argnums=0)(ts))
+    seconds, kernels_after = time.perf_counter() - t0, compile_cache.warp_kernel_modules()
     log(f"warmup: {first(ts.env_steps):,} random env steps{' per member' if members else ''} in "
-        f"{time.perf_counter() - t0:.1f} s (with compile)")
+        f"{seconds:.1f} s, its compile included ({tally.describe()})")
+    warp_line = compile_cache.describe_warp_cache(kernels_before, kernels_after)
+    if warp_line:
+        log(warp_line)
+    compiles["warmup"] = {"seconds": seconds, **tally}
+    if kernels_after:
+        compiles["warp_kernels"] = {"dir": kernels_after[0], "modules_before": kernels_before[1] if kernels_before
+                                    else 0, "modules_after": kernels_after[1]}
     return ts
 
 
-# ---- compiling beside running -----------------------------------------------------------------------------------
 # ---- the chunk loop ---------------------------------------------------------------------------------------------
 @dataclasses.dataclass
 class _Loop:
@@ -232,6 +236,7 @@ class Trained(NamedTuple):
     history: list  # the per-iteration metrics rows of this invocation
     env: Any  # the env it trained on
     trainer: Any  # advjax.types.Trainer: the run's pure functions
+    compiles: dict = {}  # per program (warmup, chunk, check): seconds and advjax.run.compile_cache.Tally's fields
 
 
 def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
@@ -264,14 +269,17 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
     compiling_note = (f"compiling the training chunk{' and the target check' if watch else ''} in the background "
                       f"({compile_cache.describe()})")
     compiling = compile_in_background(jobs)
+    compiles = {}  # what each program's compile cost, for summary.json
     if not opts.resume:
-        ts = warm_up(env, cfg, opts, ts, primary, warmup, log, (physics_line, compiling_note))
+        ts = warm_up(env, cfg, opts, ts, primary, warmup, log, (physics_line, compiling_note), compiles)
     else:
         log(physics_line)
         log(compiling_note)
     t0 = time.perf_counter()
-    chunk, seconds = compiling[0].result()
-    log(f"compiled the training chunk in {seconds:.1f} s ({time.perf_counter() - t0:.1f} s waited for it)")
+    chunk, seconds, tally = compiling[0].result()
+    log(f"compiled the training chunk in {seconds:.1f} s ({tally.describe()}; {time.perf_counter() - t0:.1f} s "
+        f"waited for it)")
+    compiles["chunk"] = {"seconds": seconds, **tally}
     if shapes_of(ts) != compiled_for:  # the warm-up changed a weak type or a layout: compile for what it made
         t0 = time.perf_counter()
         chunk = jax.jit(train_chunk, donate_argnums=0).lower(ts).compile()
@@ -281,6 +289,8 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
             watch.compiled = None
     elif watch:
         watch.compiled = compiling[1]
+    if watch:
+        watch.compiles = compiles
     writer = SummaryWriter(opts.run_dir) if primary else None
     metrics = os.path.join(opts.run_dir, "metrics.jsonl") if primary else os.devnull
     with open(metrics, "a" if opts.resume else "w") as jsonl:  # a fresh start drops rows of no checkpoint
@@ -290,7 +300,7 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
         writer.close()
         if exports_missing(opts.run_dir, members):  # no chunk ran (a finished run, a time limit): from the checkpoint
             export_all(opts.run_dir, ts, cfg, env, members)
-    return Trained(ts, loop.history, env, trainer)
+    return Trained(ts, loop.history, env, trainer, compiles)
 
 
 # ---- after training -------------------------------------------------------------------------------------------
@@ -300,9 +310,10 @@ def run(cfg: TrainConfig, opts: RunOptions, log=print) -> dict:
     members = opts.members
     t0 = time.perf_counter()
     previous = read_summary(opts.run_dir) if opts.resume else None
-    ts, history, env, trainer = train(cfg, opts, log)
+    ts, history, env, trainer, compiles = train(cfg, opts, log)
     summary = run_summary(history, members or [(cfg.alpha, cfg.seed)], first(ts.iteration),
                           first(ts.env_steps), time.perf_counter() - t0, opts.target_episodes, previous)
+    summary["compiles"] = compiles
     if jax.process_index() == 0:  # several hosts: process 0 writes, as for metrics
         replace_file(os.path.join(opts.run_dir, "summary.json"), json.dumps(summary, indent=1))  # whole, as exports
     if opts.eval_episodes:

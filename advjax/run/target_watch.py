@@ -17,17 +17,19 @@ class TargetWatch:
         self.check = make_target_check(env, cfg, episodes, population)
         self.compiled = None  # a Future of the compiled check where it compiles beside the first chunk (train())
         self.times = [None] * n_members
+        self.compiles = {}  # the check's compile figures land here as "check" (train() passes its own dict)
 
     def __call__(self, ts) -> list:
         """Each member's metrics-row fields: check/<condition> success rates and time_to_target_s (None
         until reached)."""
         if self.compiled is not None:  # the first check: wait for its compiled program, then always use it
             t0 = time.perf_counter()
-            self.check, seconds = self.compiled.result()
+            self.check, seconds, tally = self.compiled.result()
             self.compiled = None
+            self.compiles["check"] = {"seconds": seconds, **tally}
             if self.log is not None:
-                self.log(f"compiled the target check in {seconds:.1f} s ({time.perf_counter() - t0:.1f} s waited "
-                         f"for it)")
+                self.log(f"compiled the target check in {seconds:.1f} s ({tally.describe()}; "
+                         f"{time.perf_counter() - t0:.1f} s waited for it)")
         rates = jax.device_get(self.check(*check_args(ts)))
         now = time.perf_counter() - self.clock_start
         met = np.atleast_1d(target_met(self.cfg, rates))

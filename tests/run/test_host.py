@@ -65,7 +65,7 @@ def test_same_seed_same_metrics_and_resume_equals_uninterrupted(tmp_path):
 @pytest.mark.slow
 def test_normalised_internal_run_shares_one_view_and_resumes_exactly(tmp_path):
     cfg = point_config(normalize_obs=True)
-    ts_a, hist_a, env, tr = train_cli.train(cfg, str(tmp_path / "a"), quiet=True, log=lambda *a: None)
+    ts_a, hist_a, env, tr, _ = train_cli.train(cfg, str(tmp_path / "a"), quiet=True, log=lambda *a: None)
     n = int(ts_a.buffer.size)
     obs = np.asarray(ts_a.buffer.data.obs[:n], np.float64)
     for stats in (ts_a.obs_stats.pro, ts_a.obs_stats.adv):  # internal mode: both agents see the same obs
@@ -123,8 +123,13 @@ def test_time_to_target_is_logged_and_stop_at_target_ends_the_run(tmp_path):
                                    log=lines.append)
     # The chunk compiled beside the warm-up, for the state the warm-up made (no second compile); the check too.
     compiled = [ln for ln in lines if "compiled" in ln]
-    pattern = r"compiled the (training chunk|target check) in [\d.]+ s \([\d.]+ s waited for it\)"
+    # Each with its own figures: tracing, lowering, XLA and what the persistent cache held of it.
+    pattern = (r"compiled the (training chunk|target check) in [\d.]+ s \(tracing [\d.]+ s, lowering [\d.]+ s, "
+               r"XLA [\d.]+ s; (no persistent cache|\d+ of \d+ programs from the persistent cache[^;]*(; \d+ written "
+               r"to it)?); [\d.]+ s waited for it\)")
     assert len(compiled) == 2 and all(re.fullmatch(pattern, ln) for ln in compiled), compiled
+    assert re.search(r"^warmup: [\d,]+ random env steps in [\d.]+ s, its compile included \(tracing ",
+                     "\n".join(lines), re.M)
     assert int(ts.iteration) == always.iterations_per_chunk < always.iterations  # stopped after the first check
     assert hist[-1]["time_to_target_s"] > 0 and "time_to_target_s" not in hist[0]
     never = point_config(target_noise_success=None, target_adversary_success=None)
@@ -148,7 +153,7 @@ def test_programs_compile_in_the_background_for_the_shapes_of_arguments_donated_
     expected = np.asarray(x)
     y = x + 1
     x.delete()  # the example argument is gone before (or while) it compiles, as a donated one is
-    compiled, seconds = futures[0].result(timeout=120)
+    compiled, seconds, tally = futures[0].result(timeout=120)
     assert seconds >= 0
     np.testing.assert_array_equal(np.asarray(compiled(jnp.array(y))), 2 * (expected + 1))  # (donates its copy)
     with pytest.raises(ValueError, match="does not trace"):  # a failure reaches whoever waits, the next job runs

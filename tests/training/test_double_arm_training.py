@@ -34,7 +34,7 @@ def runs(tmp_path_factory):
     for algo in ("adv-sac", "sac"):
         cfg = arm_config(algo=algo, normalize_obs=algo == "adv-sac")
         lines = []
-        ts, hist, env, tr = train_cli.train(cfg, str(d / algo), quiet=True, log=lines.append)
+        ts, hist, env, tr, _ = train_cli.train(cfg, str(d / algo), quiet=True, log=lines.append)
         # The HER buffer's state after the warm-up has the types the chunk compiled for beside it.
         assert not [ln for ln in lines if "again" in ln] and any("compiled the training chunk" in ln for ln in lines)
         init = jax.jit(tr.init)(jax.random.key(cfg.seed))
