@@ -1,4 +1,5 @@
-"""Latency of one batched D'Claw control step, per MJX backend (JAX or Warp), physics profile and batch size.
+"""Latency of one batched control step (D'Claw or DoubleArmPick), per MJX backend (JAX or Warp), physics
+profile and batch size.
 
     python benchmarks/step_latency.py --impl jax --profiles fast fast-10x10ms fast-newton3 \
         --num-envs 64 1024 8192 --steps 40 --time-limit 480 --out results/step_latency
@@ -15,12 +16,17 @@ Every record is one line of `DIR/records.jsonl`, written and flushed as soon as 
 writes a record with `error` instead of timings. `--time-limit` (seconds from the start) or `--deadline` (a
 Unix time) stops starting cases whose estimated cost would pass it; what is done is written.
 
-Profiles: `fast` (envs/dclaw.py), `fast-10x10ms` (10 ms x 10 substeps, the same 0.1 s control period),
-`fast-newton3` (3 Newton iterations), `faithful`, or a name with field overrides
-(`fast+iterations=3+ls_iterations=4`).
+`--task` picks the env (default DClawTurnFixed); a case may name its own as `task/impl:profile:num_envs`.
+
+Profiles: a key of the task's PROFILES (`fast`, `faithful`; D'Claw's `fast-10x10ms`, 10 ms x 10
+substeps, the same 0.1 s control period), for D'Claw `fast-newton3` (3 Newton iterations), or a name with field overrides
+(`fast+iterations=3+ls_iterations=4`). Under Warp two overrides set mujoco_warp's launch options instead of the
+profile: `warp.graph_conditional=0` (the solver's loops run their fixed trip counts, without CUDA's conditional
+graph nodes) and `warp.graph_mode=WARP_STAGED` (how each physics call is captured into a CUDA graph: NONE, JAX,
+WARP, WARP_STAGED, WARP_STAGED_EX; MJX's default on a GPU is WARP).
 
 `--trace-envs N` then records one `jax.profiler` trace of one jitted control step of N envs (the first
-profile, impl jax) and writes `DIR/trace_summary.json`: kernels, memory copies (device to host ones are the
+profile, under `--trace-impl`, default jax) and writes `DIR/trace_summary.json`: kernels, memory copies (device to host ones are the
 host round trips of XLA's while loops on a GPU) and GPU busy time per control step and per substep, and the
 while loops, conditionals and custom calls of the compiled program. The raw trace (`*.xplane.pb`) is copied
 to DIR when smaller than `--trace-max-mb`.
@@ -50,8 +56,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 TASK = "DClawTurnFixed"
-NAMED_VARIANTS = {  # profile name -> overrides of the `fast` profile
-    "fast-10x10ms": {"timestep": 0.01, "n_substeps": 10},
+NAMED_VARIANTS = {  # profile name -> overrides of the `fast` profile (fast-10x10ms is one of envs/dclaw.py's)
     "fast-newton3": {"iterations": 3},
 }
 
@@ -60,17 +65,46 @@ def log(msg: str) -> None:
     print(f"[{time.time() - START:7.1f} s] {msg}", flush=True)
 
 
-def resolve_profile(text: str):
-    """A PhysicsProfile from a name of envs/dclaw.py's PROFILES, of NAMED_VARIANTS, or a name with overrides."""
-    from envs import dclaw
+WARP_OPTIONS = ("graph_conditional", "graph_mode")  # `warp.<name>=value` overrides: mujoco_warp's, not the profile's
+GRAPH_MODES = ("NONE", "JAX", "WARP", "WARP_STAGED", "WARP_STAGED_EX")
 
+
+def task_profiles(task: str) -> dict:
+    from envs import dclaw, double_arm
+
+    return {"DClawTurnFixed": dclaw.PROFILES, "DoubleArmPick": double_arm.PROFILES}[task]
+
+
+def split_profile(text: str) -> tuple[str, dict]:
+    """(the profile text without its `warp.` overrides, those overrides as {name: value})."""
+    kept, warp = [], {}
     name, *overrides = text.split("+")
-    if name in NAMED_VARIANTS:
-        base = dataclasses.replace(dclaw.PROFILES["fast"], **NAMED_VARIANTS[name])
-    elif name in dclaw.PROFILES:
-        base = dclaw.PROFILES[name]
+    for o in overrides:
+        k, v = o.split("=", 1)
+        if k.startswith("warp."):
+            k = k[len("warp."):]
+            if k not in WARP_OPTIONS:
+                raise ValueError(f"unknown Warp option {k!r}; choose from {', '.join(WARP_OPTIONS)}")
+            if k == "graph_mode" and v not in GRAPH_MODES:
+                raise ValueError(f"unknown graph mode {v!r}; choose from {', '.join(GRAPH_MODES)}")
+            warp[k] = bool(int(v)) if k == "graph_conditional" else v
+        else:
+            kept.append(o)
+    return "+".join([name, *kept]), warp
+
+
+def resolve_profile(text: str, task: str = TASK):
+    """A PhysicsProfile from a name of the task's PROFILES, of NAMED_VARIANTS (D'Claw), or a name with
+    overrides (`warp.` ones are ignored here: see split_profile)."""
+    profiles = task_profiles(task)
+    name, *overrides = split_profile(text)[0].split("+")
+    variants = NAMED_VARIANTS if task == TASK else {}
+    if name in variants:
+        base = dataclasses.replace(profiles["fast"], **variants[name])
+    elif name in profiles:
+        base = profiles[name]
     else:
-        raise ValueError(f"unknown profile {name!r}; choose from {', '.join([*dclaw.PROFILES, *NAMED_VARIANTS])}")
+        raise ValueError(f"unknown profile {name!r} of {task}; choose from {', '.join([*profiles, *variants])}")
     fields = {}
     for o in overrides:
         k, v = o.split("=", 1)
@@ -78,11 +112,25 @@ def resolve_profile(text: str):
     return dataclasses.replace(base, **fields)
 
 
-def build_env(impl: str, profile_text: str, num_envs: int, contacts_per_env: int):
+def build_env(impl: str, profile_text: str, num_envs: int, contacts_per_env: int, task: str = TASK):
+    """The task's env under `impl` and the profile; under Warp with the profile's `warp.` options applied to its
+    MJX model."""
     import envs
 
     extra = {"impl": "warp", "warp_naconmax": contacts_per_env * num_envs} if impl == "warp" else {}
-    return envs.make(TASK, physics=resolve_profile(profile_text), **extra)
+    env = envs.make(task, physics=resolve_profile(profile_text, task), **extra)
+    options = split_profile(profile_text)[1]
+    if options and impl != "warp":
+        raise ValueError(f"{profile_text}: warp.* options need impl warp")
+    if options:
+        import warp
+
+        m = env.mjx_model
+        fields = dict(options)
+        if "graph_mode" in fields:
+            fields["graph_mode"] = getattr(warp.JaxCallableGraphMode, fields["graph_mode"])
+        env.mjx_model = m.replace(opt=m.opt.replace(_impl=m.opt._impl.replace(**fields)))
+    return env
 
 
 def make_rollout(env, steps: int, raw_physics: bool):
@@ -133,13 +181,16 @@ def measure(case: dict, args, device: str) -> dict:
     """One case's record: compile, warm up, then `repeats` timed calls of the jitted scan."""
     import jax
 
-    impl, profile, num_envs = case["impl"], case["profile"], case["num_envs"]
-    rec = {"device": device, "task": TASK, "impl": impl, "profile": profile, "num_envs": num_envs,
+    impl, profile, num_envs, task = case["impl"], case["profile"], case["num_envs"], case["task"]
+    rec = {"device": device, "task": task, "impl": impl, "profile": profile, "num_envs": num_envs,
            "what": "physics_step" if args.raw_physics else "env_step", "steps": args.steps}
     t0 = time.perf_counter()
-    env = build_env(impl, profile, num_envs, args.warp_contacts_per_env)
+    env = build_env(impl, profile, num_envs, args.warp_contacts_per_env, task)
     rec.update(settings(env))
     if impl == "warp":
+        rec.update({f"warp_{k}": (v.name if hasattr(v, "name") else v) for k, v in
+                    (("graph_mode", env.mjx_model.opt._impl.graph_mode),
+                     ("graph_conditional", bool(env.mjx_model.opt._impl.graph_conditional)))})
         rec["warp_naconmax"] = env.config.warp_naconmax
         if not args.warp_warn_overflow:  # no device printf of "iterations limit reached" from every world
             m = env.mjx_model
@@ -257,9 +308,9 @@ def trace_step(args, device: str, out_dir: str) -> dict:
     """One jax.profiler trace of `--trace-calls` calls of one jitted control step of --trace-envs envs."""
     import jax
 
-    profile = args.profiles[0]
+    profile, impl, task = args.profiles[0], args.trace_impl, args.task
     n = args.trace_envs
-    env = build_env("jax", profile, n, args.warp_contacts_per_env)
+    env = build_env(impl, profile, n, args.warp_contacts_per_env, task)
     states = initial_states(env, n, False)
     step = jax.jit(jax.vmap(env.step))
     actions = jax.random.uniform(jax.random.key(3), (n, env.action_size), minval=-1.0, maxval=1.0)
@@ -283,7 +334,7 @@ def trace_step(args, device: str, out_dir: str) -> dict:
                 states = jax.block_until_ready(compiled(states, actions))
                 traced.append(time.perf_counter() - t)
     summary = {
-        "device": device, "task": TASK, "impl": "jax", "profile": profile, "num_envs": n, **settings(env),
+        "device": device, "task": task, "impl": impl, "profile": profile, "num_envs": n, **settings(env),
         "compile_s": compile_s,
         "ms_per_step_untraced_median": 1e3 * statistics.median(untraced),
         "ms_per_step_traced_median": 1e3 * statistics.median(traced),
@@ -312,15 +363,17 @@ def parse_cases(args) -> list[dict]:
     if args.cases:
         cases = []
         for c in args.cases:
+            task, _, c = c.rpartition("/")
             impl, profile, n = c.split(":")
-            cases.append({"impl": impl, "profile": profile, "num_envs": int(n)})
+            cases.append({"task": task or args.task, "impl": impl, "profile": profile, "num_envs": int(n)})
         return cases
-    return [{"impl": i, "profile": p, "num_envs": n} for i in args.impl for p in args.profiles for n in args.num_envs]
+    return [{"task": args.task, "impl": i, "profile": p, "num_envs": n}
+            for i in args.impl for p in args.profiles for n in args.num_envs]
 
 
 def estimate_s(case: dict, done: list[dict]) -> float:
     """Seconds the case should take, from the finished cases of the same impl (0 where none finished)."""
-    same = [r for r in done if r["impl"] == case["impl"] and "call_s" in r]
+    same = [r for r in done if r["impl"] == case["impl"] and r["task"] == case["task"] and "call_s" in r]
     if not same:
         return 0.0
     last = same[-1]
@@ -331,6 +384,7 @@ def estimate_s(case: dict, done: list[dict]) -> float:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", default=TASK, choices=(TASK, "DoubleArmPick"), help="the env (cases may name their own)")
     p.add_argument("--impl", nargs="+", default=["jax"], choices=("jax", "warp"), help="MJX backends")
     p.add_argument("--profiles", nargs="+", default=["fast"],
                    help="fast, fast-10x10ms, fast-newton3, faithful, or NAME+field=value...")
@@ -348,6 +402,7 @@ def main(argv=None) -> int:
     p.add_argument("--time-limit", type=float, default=None, help="seconds from the start")
     p.add_argument("--deadline", type=float, default=None, help="a Unix time (shared by several processes)")
     p.add_argument("--trace-envs", type=int, default=0, help="also trace one control step of this many envs")
+    p.add_argument("--trace-impl", default="jax", choices=("jax", "warp"), help="the traced step's backend")
     p.add_argument("--trace-calls", type=int, default=5, help="calls of the step inside the trace")
     p.add_argument("--trace-max-mb", type=float, default=5.0, help="copy the xplane.pb to --out up to this size")
     p.add_argument("--out", required=True, help="folder for records.jsonl (appended) and trace_summary.json")
@@ -363,7 +418,7 @@ def main(argv=None) -> int:
     os.makedirs(args.out, exist_ok=True)
     deadline = min(x for x in (args.deadline, None if args.time_limit is None else START + args.time_limit,
                                float("inf")) if x is not None)
-    if "warp" in args.impl or any(c.startswith("warp:") for c in args.cases or []):
+    if "warp" in args.impl or args.trace_impl == "warp" or any("warp:" in c for c in args.cases or []):
         with contextlib.suppress(ImportError):
             import warp
 
@@ -381,18 +436,18 @@ def main(argv=None) -> int:
         est = estimate_s(case, done)
         if left < 5 or est > left:
             log(f"skipped {case}: {left:.0f} s left, estimated {est:.0f} s")
-            rec = {"device": device, "task": TASK, **case, "skipped": f"time limit ({left:.0f} s left, "
+            rec = {"device": device, **case, "skipped": f"time limit ({left:.0f} s left, "
                                                                       f"estimated {est:.0f} s)"}
         else:
             log(f"start {case}")
             try:
                 rec = measure(case, args, device)
-                log(f"{case['impl']:4s} {case['profile']:14s} {case['num_envs']:6d} envs: "
+                log(f"{case['task']} {case['impl']:4s} {case['profile']:14s} {case['num_envs']:6d} envs: "
                     f"{rec['ms_per_step']:8.3f} ms/step ({rec['ms_per_substep']:.3f} ms/substep), "
                     f"{rec['env_steps_per_s']:10.0f} env steps/s, compile {rec['compile_s']:.1f} s, "
                     f"setup {rec['setup_s']:.1f} s, warm-up {rec['warmup_s']:.1f} s")
             except Exception as e:  # noqa: BLE001 - a failed case is a record too; the others go on
-                rec = {"device": device, "task": TASK, **case, "error": f"{type(e).__name__}: {e}"[:2000]}
+                rec = {"device": device, **case, "error": f"{type(e).__name__}: {e}"[:2000]}
                 log(f"FAILED {case}: {rec['error'][:500]}")
         rec["time"] = time.strftime("%Y-%m-%dT%H:%M:%S")
         done.append(rec)
@@ -404,7 +459,8 @@ def main(argv=None) -> int:
         if deadline - time.time() < 30:
             log("trace skipped: time limit")
         else:
-            log(f"trace: one control step of {args.trace_envs} envs, impl jax, profile {args.profiles[0]}")
+            log(f"trace: one control step of {args.trace_envs} envs of {args.task}, impl {args.trace_impl}, "
+                f"profile {args.profiles[0]}")
             try:
                 summary = trace_step(args, device, args.out)
             except Exception as e:  # noqa: BLE001

@@ -50,6 +50,14 @@ PROFILES = {
         timestep=0.005, n_substeps=20, iterations=5, ls_iterations=8, cone="pyramidal", condim=3,
         max_contact_points=16,
     ),
+    # `fast` at half the substeps (10 ms x 10, the same 0.1 s control period): half the physics per control step.
+    # Replayed in MuJoCo C, the GPU-trained protagonists lost as little against ROBEL's solver under it as under
+    # `fast` (mean |success difference| over 30 cells 5.0 points against 5.1; benchmarks/RESULTS.md); it is
+    # measured for training on a GPU (benchmarks/step_latency.py, time_to_target.py) and is not a default.
+    "fast-10x10ms": PhysicsProfile(
+        timestep=0.01, n_substeps=10, iterations=5, ls_iterations=8, cone="pyramidal", condim=3,
+        max_contact_points=16,
+    ),
 }
 
 

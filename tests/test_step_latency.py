@@ -37,6 +37,24 @@ def test_profile_variants_keep_the_control_period():
     assert step_latency.resolve_profile("fast+iterations=3+ls_iterations=4").ls_iterations == 4
     with pytest.raises(ValueError, match="unknown profile"):
         step_latency.resolve_profile("quick")
+    # The other task's profiles, and mujoco_warp's launch options kept apart from the profile's fields.
+    pick = step_latency.resolve_profile("fast+iterations=4", "DoubleArmPick")
+    assert (pick.timestep, pick.n_substeps, pick.iterations) == (0.004, 10, 4)
+    with pytest.raises(ValueError, match="unknown profile 'fast-10x10ms' of DoubleArmPick"):
+        step_latency.resolve_profile("fast-10x10ms", "DoubleArmPick")
+    text = "fast-10x10ms+warp.graph_conditional=0+iterations=3+warp.graph_mode=WARP_STAGED"
+    assert step_latency.split_profile(text) == ("fast-10x10ms+iterations=3",
+                                                {"graph_conditional": False, "graph_mode": "WARP_STAGED"})
+    assert step_latency.resolve_profile(text).iterations == 3
+    with pytest.raises(ValueError, match="unknown Warp option 'graph'"):
+        step_latency.split_profile("fast+warp.graph=1")
+    with pytest.raises(ValueError, match="unknown graph mode 'CUDA'"):
+        step_latency.split_profile("fast+warp.graph_mode=CUDA")
+    args = step_latency.main.__globals__["argparse"].Namespace(
+        cases=["warp:fast:64", "DoubleArmPick/jax:fast+iterations=4:8"], task="DClawTurnFixed")
+    assert step_latency.parse_cases(args) == [
+        {"task": "DClawTurnFixed", "impl": "warp", "profile": "fast", "num_envs": 64},
+        {"task": "DoubleArmPick", "impl": "jax", "profile": "fast+iterations=4", "num_envs": 8}]
 
 
 def test_time_limit_skips_cases_and_writes_them(tmp_path):
@@ -48,11 +66,12 @@ def test_time_limit_skips_cases_and_writes_them(tmp_path):
 
 @pytest.mark.slow  # compiles D'Claw's MJX step: ~40-90 s on 2 CPU cores
 def test_records_on_cpu(tmp_path):
-    out, records = run(tmp_path, "--impl", "jax", "--num-envs", "2", "--steps", "2", "--repeats", "2",
-                       "--profiles", "fast", "--time-limit", "600")
+    out, records = run(tmp_path, "--steps", "2", "--repeats", "2", "--time-limit", "600", "--cases", "jax:fast:2",
+                       "DoubleArmPick/jax:fast:2")
     assert out.startswith("device: cpu")
-    assert len(records) == 1
-    rec = records[0]
+    assert len(records) == 2
+    rec, pick = records
+    assert (pick["task"], pick["substeps"], pick["num_envs"]) == ("DoubleArmPick", 10, 2) and pick["ms_per_step"] > 0
     for field in FIELDS:
         assert field in rec, field
     assert (rec["device"], rec["task"], rec["impl"], rec["profile"], rec["num_envs"]) == (
