@@ -37,9 +37,9 @@ if [ "$stage" = 1 ]; then
   bash benchmarks/warp_wheel.sh install build/warp/c3 > "$OUT/install.log" 2>&1 || { tail "$OUT/install.log"; exit 3; }
   tail -n 2 "$OUT/install.log"
   ttt seed0_cold 120
-  ttt seed0_warm 90
+  ttt seed0_warm 80
   mkdir -p "$SCRATCH/latency"
-  timeout 200 python3 benchmarks/step_latency.py --out "$SCRATCH/latency" --time-limit 170 --steps 40 --repeats 5 \
+  timeout 180 python3 benchmarks/step_latency.py --out "$SCRATCH/latency" --time-limit 150 --steps 40 --repeats 5 \
     --cases warp:fast:64 warp:fast-10x10ms:64 warp:fast+warp.graph_conditional=0:64 \
       warp:fast-10x10ms+warp.graph_conditional=0:64 warp:fast+warp.graph_mode=WARP_STAGED:64 \
       warp:fast-10x10ms+iterations=3:64 warp:fast:8192 warp:fast-10x10ms:8192 \

@@ -13,6 +13,7 @@ Both are jit- and vmap-able; batched stepping is `jax.vmap(env.step)`. Values a 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Optional
 
@@ -111,8 +112,13 @@ def load_task_model(task: str, xml_path: str, profile: PhysicsProfile, control_d
     return apply_profile(spec.compile(), profile)
 
 
+@functools.partial(jax.jit, static_argnums=2)
 def physics_step(model: mjx.Model, data: mjx.Data, n_substeps: int) -> mjx.Data:
-    """Advances `data` by `n_substeps` MJX steps holding `data.ctrl` fixed."""
+    """Advances `data` by `n_substeps` MJX steps holding `data.ctrl` fixed. Jitted, so the MJX step is traced
+    once per process for the shapes it sees and that trace serves every program that steps the env (the
+    warm-up, the training chunk and the target check each traced it anew before: on 2 CPU cores the D'Claw
+    chunk's tracing went from 7.5 s to 3.3 s once the warm-up had traced it). XLA inlines the call: the
+    warm-up and a training chunk of D'Claw's cpu preset give bit-identical states with and without it."""
 
     def body(d, _):
         return mjx.step(model, d), None

@@ -277,9 +277,11 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
         log(compiling_note)
     t0 = time.perf_counter()
     chunk, seconds, tally = compiling[0].result()
+    ready = time.perf_counter() - clock_start
     log(f"compiled the training chunk in {seconds:.1f} s ({tally.describe()}; {time.perf_counter() - t0:.1f} s "
-        f"waited for it)")
+        f"waited for it); training starts {ready:.1f} s after the start")
     compiles["chunk"] = {"seconds": seconds, **tally}
+    compiles["training_starts_s"] = ready  # from clock_start (train.py: the process's start) to the first chunk
     if shapes_of(ts) != compiled_for:  # the warm-up changed a weak type or a layout: compile for what it made
         t0 = time.perf_counter()
         chunk = jax.jit(train_chunk, donate_argnums=0).lower(ts).compile()

@@ -197,8 +197,11 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
     assert re.fullmatch(r"compiling the training chunk and the target check in the background \((JAX's compilation "
                         r"cache in .* (is empty|holds \d+ programs).*|no compilation cache.*)\)", printed[2]), printed[2]
     # summary.json keeps what each program's compile cost and how much of it the persistent cache held.
-    assert set(summary["compiles"]) == {"warmup", "chunk", "check"}
-    for figures in summary["compiles"].values():
+    assert set(summary["compiles"]) == {"warmup", "chunk", "check", "training_starts_s"}
+    assert summary["compiles"]["training_starts_s"] >= summary["compiles"]["chunk"]["seconds"] > 0
+    for name, figures in summary["compiles"].items():
+        if name == "training_starts_s":
+            continue
         assert figures["seconds"] >= figures["xla_s"] > 0 and figures["trace_s"] > 0
         assert 0 <= figures["cache_hits"] <= figures["programs"]
     first = next(i for i, line in enumerate(printed) if line.startswith("trained to iteration"))

@@ -125,9 +125,10 @@ def test_time_to_target_is_logged_and_stop_at_target_ends_the_run(tmp_path):
     compiled = [ln for ln in lines if "compiled" in ln]
     # Each with its own figures: tracing, lowering, XLA and what the persistent cache held of it.
     pattern = (r"compiled the (training chunk|target check) in [\d.]+ s \(tracing [\d.]+ s, lowering [\d.]+ s, "
-               r"XLA [\d.]+ s; (no persistent cache|\d+ of \d+ programs from the persistent cache[^;]*(; \d+ written "
-               r"to it)?); [\d.]+ s waited for it\)")
+               r"XLA [\d.]+ s; (no persistent cache|no program asked the persistent cache|\d+ of \d+ programs from the persistent cache[^;]*(; \d+ written "
+               r"to it)?); [\d.]+ s waited for it\)(; training starts [\d.]+ s after the start)?")
     assert len(compiled) == 2 and all(re.fullmatch(pattern, ln) for ln in compiled), compiled
+    assert "training starts" in compiled[0] and "training starts" not in compiled[1]
     assert re.search(r"^warmup: [\d,]+ random env steps in [\d.]+ s, its compile included \(tracing ",
                      "\n".join(lines), re.M)
     assert int(ts.iteration) == always.iterations_per_chunk < always.iterations  # stopped after the first check
