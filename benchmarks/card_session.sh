@@ -12,6 +12,7 @@
 #   bash benchmarks/card_session.sh 2   # the plain command with --physics fast-10x10ms at seeds 0-4 (caches warm
 #                                       # for Warp, each a time limit), then evaluate.py --episodes 100 of seed 0's
 #
+# LATENCY_ONLY=1: stage 1 without the two training runs (where the session's device time is short).
 # A call returns at most 8 files, so every item is packed into $OUT/<n>-<name>.tgz as soon as it ends (a call cut
 # short returns what it finished). Every log starts with the card's name (card_<stage>.txt, env.txt).
 set -uo pipefail
@@ -43,9 +44,9 @@ ttt() {  # ttt NAME LIMIT [SEED [EXTRA]]: the plain user command (benchmarks/ttt
 if [ "$stage" = 1 ]; then
   bash benchmarks/warp_wheel.sh install build/warp/c3 > "$OUT/install.log" 2>&1 || { tail "$OUT/install.log"; exit 3; }
   tail -n 2 "$OUT/install.log"
-  ttt seed0_cold 120
+  [ "${LATENCY_ONLY:-0}" = 1 ] || ttt seed0_cold 120
   mkdir -p "$SCRATCH/latency"
-  timeout 180 python3 benchmarks/step_latency.py --out "$SCRATCH/latency" --time-limit 150 --deadline $(( DEADLINE - 15 )) --steps 40 --repeats 5 \
+  timeout $(( DEADLINE - $(date +%s) )) python3 benchmarks/step_latency.py --out "$SCRATCH/latency" --time-limit 150 --deadline $(( DEADLINE - 25 )) --steps 40 --repeats 5 \
     --cases warp:fast:64 warp:fast-10x10ms:64 warp:fast+warp.graph_conditional=0:64 \
       warp:fast-10x10ms+warp.graph_conditional=0:64 warp:fast+warp.graph_mode=WARP_STAGED:64 \
       warp:fast-10x10ms+iterations=3:64 warp:fast:8192 warp:fast-10x10ms:8192 \
@@ -53,7 +54,7 @@ if [ "$stage" = 1 ]; then
     --trace-envs 64 --trace-impl warp --trace-calls 3 > "$SCRATCH/latency/log.txt" 2>&1
   grep -E "envs:|FAILED|skipped|trace" "$SCRATCH/latency/log.txt" | cut -c1-220
   pack latency
-  ttt seed0_warm 80
+  [ "${LATENCY_ONLY:-0}" = 1 ] || ttt seed0_warm 80
 else
   for s in 0 1 2 3 4; do ttt "s${s}_fast10" 75 "$s" "--physics fast-10x10ms"; done
   run=/tmp/ttt/s0_fast10/run
