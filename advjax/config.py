@@ -260,6 +260,12 @@ PRESETS = {
 TASK_PRESETS = {
     "DClawTurnFixed": {
         **{name: dict(sac=dict(target_entropy=-4.5)) for name in ("cpu", "rapid")},  # -|A|/2 for 9 joints, as brax
+        # On 2 CPU cores: half the substeps (the fast-10x10ms profile: 10 ms x 10, the same 0.1 s control step) and
+        # up to 64 iterations, stopping at the target. Seeds 0, 1 and 2 reached it at 410, 418 and 518 s, where
+        # the fast profile's 32 iterations took 522 s and ended short of it; replayed on ROBEL's model their
+        # protagonists are 8.0, 3.4 and 2.4 points from MJX over the disturbed cells, those of the fast profile
+        # 2.1, 2.8 and 8.4 (100 episodes a cell; benchmarks/RESULTS.md).
+        "cpu": dict(physics="fast-10x10ms", iterations=64, sac=dict(target_entropy=-4.5)),
         # On a GPU the time to target, not the throughput, picks the recipe: the cpu preset's agents in 64 envs,
         # one update of batch 128 per env step, checked every iteration. On an H100 it reached the bar in 224.7 s
         # cold where the 512-env recipe of batch 4,096 had not in 230 s (benchmarks/RESULTS.md, "time to target").

@@ -1,5 +1,5 @@
 """benchmarks/time_to_target.py: its recipe variants are valid train.py configs, the best variant is the one
-closest to the bar, and a recipe run keeps its exports but not its checkpoints."""
+closest to the bar, a recipe run keeps its exports but not its checkpoints; benchmarks/sim2sim_gaps.py's gaps."""
 
 import dataclasses
 import json
@@ -53,3 +53,30 @@ def test_a_recipe_run_keeps_its_exports_and_members_but_not_checkpoints(tmp_path
     assert kept == ["config.json", "members/a0.6-s0/config.json", "members/a0.6-s0/policy_adversary.npz",
                     "metrics.jsonl", "policy_protagonist.npz"]
     ttt.keep_run_files(str(tmp_path / "absent"), str(keep))  # a run that wrote nothing keeps nothing, no error
+
+
+def test_sim2sim_gaps_average_the_disturbed_cells_and_spread_over_policies(tmp_path, capsys):
+    from benchmarks import sim2sim_gaps
+
+    def entry(seed, robel, mjx):  # random and adversary rows over alphas 0, 0.5, 0.8
+        rows = {src: {"success_once": {"robel": [1.0, *robel[i]], "mjx": [1.0, *mjx[i]]}}
+                for i, src in enumerate(("random", "adversary"))}
+        return {"seed": seed, "env_steps": 100 * seed, "sim2sim": {"model": "robel", "episodes": 10,
+                                                                    "alphas": [0.0, 0.5, 0.8], **rows}}
+    a = tmp_path / "a.json"
+    a.write_text(json.dumps([entry(0, [[0.9, 0.8], [0.5, 0.2]], [[1.0, 0.8], [0.7, 0.2]])]))
+    b = tmp_path / "b.json"
+    b.write_text(json.dumps([entry(1, [[1.0, 1.0], [0.5, 0.5]], [[0.6, 1.0], [0.5, 0.5]])]))
+    out = tmp_path / "gaps.json"
+    assert sim2sim_gaps.main(["--group", "g", str(a), str(b), "--out", str(out)]) == 0
+    g = json.loads(out.read_text())["groups"]["g"]
+    # (0.1 + 0 + 0.2 + 0) / 4 cells and (0.4 + 0 + 0 + 0) / 4: the alpha-0 cells never count
+    assert [round(r["gap_points"], 6) for r in g["policies"]] == [7.5, 10.0]
+    assert [r["cells"] for r in g["policies"]] == [4, 4] and g["policies"][1]["mjx_random_0.8"] == 1.0
+    assert abs(g["gap_points"]["mean"] - 8.75) < 1e-9 and abs(g["gap_points"]["std"] - 1.7677669) < 1e-6
+    assert "g: 7.5, 10.0 points; mean 8.8" in capsys.readouterr().out
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps([{"seed": 0}]))
+    assert sim2sim_gaps.main(["--group", "g", str(bad)]) == 2  # one line, no traceback
+    assert "no sim2sim entry" in capsys.readouterr().err
+    assert sim2sim_gaps.main(["--group", "g", str(tmp_path / "missing.json")]) == 2

@@ -12,7 +12,7 @@ import jax
 import pytest
 
 import train as train_cli
-from advjax.config import SACConfig, TrainConfig
+from advjax.config import RunOptions, SACConfig, TrainConfig
 from advjax.io import checkpoint, runs
 from advjax.io.policy import load_policy
 from advjax.run import host
@@ -726,3 +726,19 @@ def test_ctrl_c_while_the_libraries_load_is_one_line_and_status_130(tmp_path, sc
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("interrupted"), err[-2000:]
     assert not os.path.exists(tmp_path / "out")
+
+
+def test_dclaws_cpu_preset_steps_half_the_substeps_and_runs_to_the_target_for_up_to_64_iterations():
+    from envs.dclaw import PROFILES
+
+    cpu = train_cli.build_config(train_cli.parse_args(["--preset", "cpu"]))
+    coarse, fast = PROFILES["fast-10x10ms"], PROFILES["fast"]
+    assert (cpu.physics, cpu.iterations, cpu.iterations % cpu.iterations_per_chunk) == ("fast-10x10ms", 64, 0)
+    assert (coarse.timestep, coarse.n_substeps) == (2 * fast.timestep, fast.n_substeps // 2)
+    assert abs(coarse.control_dt - fast.control_dt) < 1e-12  # the same 10 Hz control step
+    assert dataclasses.replace(coarse, timestep=fast.timestep, n_substeps=fast.n_substeps) == fast  # nothing else
+    assert RunOptions(run_dir="r").stop_at_target
+    # The other task, and an explicit --physics, keep the fast profile.
+    pick = train_cli.build_config(train_cli.parse_args(["--preset", "cpu", "--task", "DoubleArmPick"]))
+    assert (pick.physics, pick.iterations) == ("fast", 32)
+    assert train_cli.build_config(train_cli.parse_args(["--physics", "fast"])).physics == "fast"
