@@ -100,6 +100,10 @@ class Tally(dict):
         _OPEN[self.thread].remove(self)
         return False
 
+    def record(self, seconds: float) -> dict:
+        """The figures with the program's whole compile time, as summary.json keeps them."""
+        return {"seconds": seconds, **self}
+
     def describe(self) -> str:
         """The figures in words: "tracing 3.1 s, lowering 0.8 s, XLA 8.4 s; 1 of 1 programs from the persistent
         cache"."""

@@ -119,7 +119,7 @@ def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, 
     warp_line = compile_cache.describe_warp_cache(kernels_before, kernels_after)
     if warp_line:
         log(warp_line)
-    compiles["warmup"] = {"seconds": seconds, **tally}
+    compiles["warmup"] = tally.record(seconds)
     if kernels_after:
         compiles["warp_kernels"] = {"dir": kernels_after[0], "modules_before": kernels_before[1] if kernels_before
                                     else 0, "modules_after": kernels_after[1]}
@@ -236,7 +236,7 @@ class Trained(NamedTuple):
     history: list  # the per-iteration metrics rows of this invocation
     env: Any  # the env it trained on
     trainer: Any  # advjax.types.Trainer: the run's pure functions
-    compiles: dict = {}  # per program (warmup, chunk, check): seconds and advjax.run.compile_cache.Tally's fields
+    compiles: dict  # per program (warmup, chunk, check): seconds and advjax.run.compile_cache.Tally's fields
 
 
 def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
@@ -280,7 +280,7 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
     ready = time.perf_counter() - clock_start
     log(f"compiled the training chunk in {seconds:.1f} s ({tally.describe()}; {time.perf_counter() - t0:.1f} s "
         f"waited for it); training starts {ready:.1f} s after the start")
-    compiles["chunk"] = {"seconds": seconds, **tally}
+    compiles["chunk"] = tally.record(seconds)
     compiles["training_starts_s"] = ready  # from clock_start (train.py: the process's start) to the first chunk
     if shapes_of(ts) != compiled_for:  # the warm-up changed a weak type or a layout: compile for what it made
         t0 = time.perf_counter()

@@ -26,7 +26,7 @@ class TargetWatch:
             t0 = time.perf_counter()
             self.check, seconds, tally = self.compiled.result()
             self.compiled = None
-            self.compiles["check"] = {"seconds": seconds, **tally}
+            self.compiles["check"] = tally.record(seconds)
             if self.log is not None:
                 self.log(f"compiled the target check in {seconds:.1f} s ({tally.describe()}; "
                          f"{time.perf_counter() - t0:.1f} s waited for it)")
