@@ -8,6 +8,9 @@
 #   bash benchmarks/warp_wheel.sh build             # here: fills build/warp/c1 .. build/warp/cN (one folder a call)
 #   bash benchmarks/warp_wheel.sh stash build/warp/cK    # on the GPU machine, calls 1 .. N-1: checks the part's
 #                                                        # sha256 and copies it to /tmp/warp_parts
+#   bash benchmarks/warp_wheel.sh kernels           # here, after build: the physics' CUDA kernels for sm_$ARCH
+#                                                   # (default 90) built ahead of time into the last folder
+#                                                   # (advjax.run.warp_kernels; KERNEL_TASKS=TASK:PHYSICS ...)
 #   bash benchmarks/warp_wheel.sh install build/warp/cN  # last call: installs the MJX wheels, joins the parts,
 #                                                        # checks sha256, unpacks warp into /tmp/site
 #
@@ -92,6 +95,27 @@ build() {
   echo "carry $DEST/c1 .. $DEST/c$n, one a call, the machine warm between them"
 }
 
+kernels() {  # here, after build: the physics' CUDA kernels built ahead of time, into the last folder
+  top=$(git rev-parse --show-toplevel)
+  cd "$top"
+  last=$(ls -d "$DEST"/c* | sort -V | tail -1)
+  arch=${ARCH:-90}
+  tmp=$(mktemp -d)
+  # the tasks and profiles the GPU plan runs (benchmarks/card_session.sh)
+  python3 -m advjax.run.warp_kernels --arch "$arch" --out "$tmp" \
+    --task ${KERNEL_TASKS:-DClawTurnFixed:fast DClawTurnFixed:fast-10x10ms DoubleArmPick:fast}
+  ver=$(ls "$tmp")
+  archive="$last/warp-kernels-sm$arch.tar.xz"
+  # what a load reads (CUBIN, meta) and the source beside it, as Warp's own cache keeps them
+  (cd "$tmp/$ver" && ls -d wp_*/*.sm"$arch".cubin | cut -d/ -f1 | sort -u > "$tmp/modules")
+  tar -C "$tmp/$ver" --sort=name --owner=0 --group=0 --numeric-owner --mtime=2026-01-01 -cf - \
+    $(sed "s|\(.*\)|\1/\1.sm$arch.cubin \1/\1.meta \1/\1.cu|" "$tmp/modules") | xz -9 > "$archive"
+  sed -i '/^kernels /d' "$last/MANIFEST"
+  echo "kernels $(basename "$archive") $ver $(stat -c %s "$archive") $(sha "$archive") $(wc -l < "$tmp/modules")" >> "$last/MANIFEST"
+  rm -rf "$tmp"
+  tail -n 1 "$last/MANIFEST"
+}
+
 check_part() {  # check_part FILE: its sha256 against the MANIFEST beside it
   local want got
   want=$(awk -v p="$(basename "$1")" '$1 == "part" && $2 == p {print $4}' "$(dirname "$1")/MANIFEST")
@@ -129,11 +153,21 @@ install() {
   rm -f warp-slim.tar.xz
   echo "warp_wheel.sh: warp unpacked into $SITE (archive sha256 $got, as the MANIFEST's)"
   PYTHONPATH="$SITE${PYTHONPATH:+:$PYTHONPATH}" python3 -c "import warp; print('warp_wheel.sh: import warp', warp.__version__)"
+  # kernels built ahead of time (`kernels` above), into Warp's default kernel cache: a run loads them instead of
+  # compiling them with NVRTC on first launch
+  read -r _ karch kver _ ksha kn <<< "$(awk '$1 == "kernels"' MANIFEST)"
+  if [ -n "${karch:-}" ] && [ "${NO_KERNELS:-0}" != 1 ]; then
+    [ "$(sha "$karch")" = "$ksha" ] || { echo "warp_wheel.sh: refused: $karch sha256 is not the MANIFEST's"; exit 3; }
+    kdir=$(PYTHONPATH="$SITE" python3 -c "from warp._src.thirdparty import appdirs; print(appdirs.user_cache_dir(appname='warp', appauthor='NVIDIA', version='$kver'))")
+    mkdir -p "$kdir" && tar -C "$kdir" -xJf "$karch"
+    echo "warp_wheel.sh: $kn kernel modules built ahead of time unpacked into $kdir"
+  fi
 }
 
 case "$cmd" in
   build) build ;;
   stash) stash "${2:-}" ;;
   install) install "${2:-}" ;;
-  *) echo "usage: bash benchmarks/warp_wheel.sh build | stash DIR | install DIR" >&2; exit 2 ;;
+  kernels) kernels ;;
+  *) echo "usage: bash benchmarks/warp_wheel.sh build | kernels | stash DIR | install DIR" >&2; exit 2 ;;
 esac

@@ -176,6 +176,9 @@ def put_model(mj_model, impl: str):
         import warp
 
         warp.config.log_level = warp.LOG_WARNING
+        # CUBINs, never PTX: the format Warp picks otherwise depends on the driver, and kernels built ahead of
+        # time for a GPU (advjax.run.warp_kernels) are CUBINs
+        warp.config.cuda_output = "cubin"
     m = mjx.put_model(mj_model, impl=impl)
     if impl == "warp":
         m = m.replace(opt=m.opt.replace(_impl=m.opt._impl.replace(warn_overflow=0)))
