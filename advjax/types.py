@@ -183,6 +183,10 @@ class Trainer(NamedTuple):
     agents: Any  # advjax.training.players.Agents: the run's policy builders
     pro: Any  # advjax.agents.sac.SAC: the protagonist's functions
     adv: Any  # advjax.agents.sac.SAC: the adversary's
+    # (TrainState, warm-up rollouts left: int32 scalar) -> train_chunk's (TrainState, metrics): with 0 left a
+    # training chunk, else the warm-up's next rollouts in the same program (its metrics then mean nothing); None
+    # where the warm-up cannot share it (interleaved updates). See advjax.training.trainer.chunk.
+    chunk: Callable[[TrainState, jax.Array], tuple[TrainState, dict]] | None = None
 
 
 class Replay(NamedTuple):

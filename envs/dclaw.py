@@ -251,7 +251,10 @@ class DClawTurnFixed:
         model = self.model_with(params)
         data = self._data0.replace(qpos=jnp.asarray(self._qpos0, jnp.float32))
         data = data.replace(ctrl=jnp.asarray(RESET_POSE, jnp.float32))
-        data = mjx.forward(model, data)
+        # Positions only, as DoubleArmPick's reset: the observation and metrics read qpos and qvel alone, and the
+        # first step's forward pass computes everything else (a full forward here put a second copy of the
+        # collision and the constraint solver in every program that resets the env)
+        data = mjx.kinematics(model, data)
         zeros = jnp.zeros(self.action_size, jnp.float32)
         metrics = self._metrics(data, jnp.asarray(False))
         return reset_state(data, self._observe(data, zeros), params, metrics, key)

@@ -62,7 +62,9 @@ def make_env(cfg: TrainConfig, opts: RunOptions):
 
 
 def make_programs(env, cfg: TrainConfig, opts: RunOptions, log):
-    """(trainer, mesh, (init, warmup, train_chunk)): a population's vmapped programs where opts.members."""
+    """(trainer, mesh, (init, warmup, train_chunk, chunk)): a population's vmapped programs where opts.members;
+    `chunk` (the training chunk that also runs the warm-up, Trainer.chunk) None where the warm-up cannot share
+    it."""
     members = opts.members
     if members and (opts.devices or 1) > 1:
         raise InputError("population training runs on one device; pass --devices 1")
@@ -74,11 +76,11 @@ def make_programs(env, cfg: TrainConfig, opts: RunOptions, log):
     if mesh is not None:
         log(f"data-parallel over {mesh.devices.size} devices ({jax.process_count()} process(es))")
     if not members:
-        return trainer, mesh, (trainer.init, trainer.warmup, trainer.train_chunk)
+        return trainer, mesh, (trainer.init, trainer.warmup, trainer.train_chunk, trainer.chunk)
     pop = make_population(trainer)
     alphas = np.asarray([cfg.training_alpha(a) for a, _ in members], np.float32)
     keys = member_keys([s for _, s in members])
-    return trainer, mesh, ((lambda _: pop.init(keys, alphas)), pop.warmup, pop.train_chunk)
+    return trainer, mesh, ((lambda _: pop.init(keys, alphas)), pop.warmup, pop.train_chunk, pop.chunk)
 
 
 def initial_state(cfg: TrainConfig, opts: RunOptions, ckpts, mesh, init, log):
@@ -91,9 +93,11 @@ def initial_state(cfg: TrainConfig, opts: RunOptions, ckpts, mesh, init, log):
     return ts
 
 
-def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, log, notes=(), compiles=None):
+def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, log, notes=(), compiles=None,
+            shared=None):
     """A fresh run's config.json, its first line (then the lines of `notes`) and the warm-up (random actions into
-    the buffer), whose compile figures (and Warp's kernel cache before and after) go into `compiles`."""
+    the buffer), whose compile figures (and Warp's kernel cache before and after) go into `compiles`. `shared`
+    (a SharedChunk): the warm-up runs in the training chunk's program, waited for here, instead of its own."""
     compiles = {} if compiles is None else compiles
     members, run_dir = opts.members, opts.run_dir
     if primary:
@@ -110,6 +114,8 @@ def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, 
         f"{b['adv_updates']:,} updates{' per member' if members else ''}, into {run_dir}, on {device_name()}")
     for note in notes:
         log(note)
+    if shared is not None:
+        return shared.warm_up(ts, cfg, members, log, compiles)
     t0, kernels_before = time.perf_counter(), compile_cache.warp_kernel_modules()
     with compile_cache.Tally() as tally:
         ts = jax.block_until_ready(jax.jit(warmup, donate_argnums=0)(ts))
@@ -120,10 +126,64 @@ def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, 
     if warp_line:
         log(warp_line)
     compiles["warmup"] = tally.record(seconds)
-    if kernels_after:
-        compiles["warp_kernels"] = {"dir": kernels_after[0], "modules_before": kernels_before[1] if kernels_before
-                                    else 0, "modules_after": kernels_after[1]}
+    record_warp_kernels(compiles, kernels_before, kernels_after)
     return ts
+
+
+def record_warp_kernels(compiles: dict, before, after) -> None:
+    if after:
+        compiles["warp_kernels"] = {"dir": after[0], "modules_before": before[1] if before else 0,
+                                    "modules_after": after[1]}
+
+
+class SharedChunk:
+    """The training chunk's program where it runs the warm-up too (Trainer.chunk: one compile of the physics,
+    networks and replay for both): its background compile, waited for once, then called with the warm-up
+    rollouts left (warm_up) or none (a training chunk, as train_chunk)."""
+
+    def __init__(self, future, clock_start: float, per_call: int):
+        self.future, self.clock_start, self.per_call, self.program = future, clock_start, per_call, None
+        self.none_left = jax.numpy.int32(0)
+
+    def wait(self, log, compiles: dict, warm: bool):
+        """The compiled program, once compiled; logs its compile line (with the moment training starts, unless
+        the warm-up comes first)."""
+        if self.program is None:
+            t0 = time.perf_counter()
+            self.program, seconds, tally = self.future.result()
+            waited = time.perf_counter() - t0
+            note = "; it runs the warm-up too" if warm else ""
+            log(f"compiled the training chunk in {seconds:.1f} s ({tally.describe()}{note}; {waited:.1f} s waited "
+                f"for it){'' if warm else self.starts(compiles)}")
+            compiles["chunk"] = tally.record(seconds)
+        return self.program
+
+    def starts(self, compiles: dict) -> str:
+        ready = time.perf_counter() - self.clock_start
+        compiles["training_starts_s"] = ready  # from clock_start (train.py: the process's start) to the first chunk
+        return f"; training starts {ready:.1f} s after the start"
+
+    def warm_up(self, ts, cfg: TrainConfig, members, log, compiles: dict):
+        if not cfg.warmup_rollouts:  # none: nothing to run before training
+            self.wait(log, compiles, warm=False)
+            return ts
+        program = self.wait(log, compiles, warm=True)
+        t0, kernels_before = time.perf_counter(), compile_cache.warp_kernel_modules()
+        for left in range(cfg.warmup_rollouts, 0, -self.per_call):
+            ts, _ = program(ts, jax.numpy.int32(left))
+        ts = jax.block_until_ready(ts)
+        seconds, kernels_after = time.perf_counter() - t0, compile_cache.warp_kernel_modules()
+        log(f"warmup: {first(ts.env_steps):,} random env steps{' per member' if members else ''} in "
+            f"{seconds:.1f} s, in the training chunk's program{self.starts(compiles)}")
+        warp_line = compile_cache.describe_warp_cache(kernels_before, kernels_after)
+        if warp_line:
+            log(warp_line)
+        compiles["warmup"] = {"seconds": seconds, "in_chunk": True}
+        record_warp_kernels(compiles, kernels_before, kernels_after)
+        return ts
+
+    def __call__(self, ts):
+        return self.program(ts, self.none_left)
 
 
 # ---- the chunk loop ---------------------------------------------------------------------------------------------
@@ -246,7 +306,7 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
     warm-up and the target check beside the first chunk (compile_in_background)."""
     clock_start = time.perf_counter() if opts.clock_start is None else opts.clock_start
     env, physics_line = make_env(cfg, opts)
-    trainer, mesh, (init, warmup, train_chunk) = make_programs(env, cfg, opts, log)
+    trainer, mesh, (init, warmup, train_chunk, shared_chunk) = make_programs(env, cfg, opts, log)
     ckpts = checkpoint.Checkpoints(opts.run_dir, include_buffer=opts.save_buffer, config=cfg)  # saved by every process
     primary = jax.process_index() == 0  # several hosts: only process 0 writes config, metrics and policies
     if jax.process_count() > 1:  # every process has checked the run directory before process 0 writes
@@ -261,7 +321,10 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
         checkpoint.trim_metrics(os.path.join(opts.run_dir, "metrics.jsonl"), first(ts.iteration))
     compiled_for = shapes_of(ts)
     watch = None
-    jobs = [(jax.jit(train_chunk, donate_argnums=0), (compiled_for,))]
+    if shared_chunk is not None:  # one program for the warm-up and the training chunks
+        jobs = [(jax.jit(shared_chunk, donate_argnums=0), (compiled_for, jax.numpy.int32(0)))]
+    else:
+        jobs = [(jax.jit(train_chunk, donate_argnums=0), (compiled_for,))]
     if opts.target_episodes:
         watch = TargetWatch(env, cfg, opts.target_episodes, len(members) if members else 1, bool(members),
                             clock_start, None if opts.quiet else log)
@@ -270,18 +333,18 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
                       f"({compile_cache.describe()})")
     compiling = compile_in_background(jobs)
     compiles = {}  # what each program's compile cost, for summary.json
+    shared = SharedChunk(compiling[0], clock_start, cfg.iterations_per_chunk * training.make_plan(cfg).rollouts)
     if not opts.resume:
-        ts = warm_up(env, cfg, opts, ts, primary, warmup, log, (physics_line, compiling_note), compiles)
+        ts = warm_up(env, cfg, opts, ts, primary, warmup, log, (physics_line, compiling_note), compiles,
+                     shared if shared_chunk is not None else None)
     else:
         log(physics_line)
         log(compiling_note)
-    t0 = time.perf_counter()
-    chunk, seconds, tally = compiling[0].result()
-    ready = time.perf_counter() - clock_start
-    log(f"compiled the training chunk in {seconds:.1f} s ({tally.describe()}; {time.perf_counter() - t0:.1f} s "
-        f"waited for it); training starts {ready:.1f} s after the start")
-    compiles["chunk"] = tally.record(seconds)
-    compiles["training_starts_s"] = ready  # from clock_start (train.py: the process's start) to the first chunk
+    if shared_chunk is not None:
+        shared.wait(log, compiles, warm=False)  # logged already where it ran the warm-up
+        chunk = shared
+    else:
+        chunk = shared.wait(log, compiles, warm=False)
     if shapes_of(ts) != compiled_for:  # the warm-up changed a weak type or a layout: compile for what it made
         t0 = time.perf_counter()
         chunk = jax.jit(train_chunk, donate_argnums=0).lower(ts).compile()

@@ -26,6 +26,7 @@ class Population(NamedTuple):
     init: Callable[[jax.Array, jax.Array], TrainState]  # (keys [N], alphas [N]) -> TrainState, leading axis N
     warmup: Callable[[TrainState], TrainState]  # TrainState[N] -> TrainState[N]
     train_chunk: Callable[[TrainState], tuple[TrainState, dict]]  # -> (TrainState[N], metrics [N, iterations])
+    chunk: Callable | None = None  # (TrainState[N], warm-up rollouts left) -> train_chunk's: Trainer.chunk per member
 
 
 def member_name(alpha: float, seed: int) -> str:
@@ -43,7 +44,8 @@ def make_population(trainer: Trainer) -> Population:
         ts = jax.vmap(trainer.init)(keys)
         return ts.replace(alpha=jnp.asarray(alphas, jnp.float32))
 
-    return Population(init=init, warmup=jax.vmap(trainer.warmup), train_chunk=jax.vmap(trainer.train_chunk))
+    return Population(init=init, warmup=jax.vmap(trainer.warmup), train_chunk=jax.vmap(trainer.train_chunk),
+                      chunk=None if trainer.chunk is None else jax.vmap(trainer.chunk, in_axes=(0, None)))
 
 
 def member(ts, i: int, buffer: bool = True):

@@ -338,19 +338,48 @@ def counted(counter: jax.Array, learns, steps: int) -> jax.Array:
     return counter + jnp.where(learns, steps, 0)
 
 
-def rollout_and_learn(p: Parts, ts: TrainState, row: Row):
+def zeros_of(shapes):
+    return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+
+
+def warmup_players(p: Parts) -> tuple[players.Policy, players.Policy]:
+    """The warm-up's players: uniform random actions of the protagonist, and of the adversary where it trains
+    (cfg.train_source "adversary"; else the training disturbance's source without params: zero or noise)."""
+    source = Source.RANDOM if p.cfg.train_source == Source.ADVERSARY else Source.ZERO
+    return players.uniform(p.acting.size.pro_action), p.agents.disturbance(source)
+
+
+def rollout_and_learn(p: Parts, ts: TrainState, row: Row, warm=False):
     """One rollout of the training disturbance, stored, and the updates of the agent(s) that learn in the plan
     row `row`, whose env-step counters count the rollout: (ts, {"rollout": the rollout's summary, Role.PRO: the
     protagonist's losses, Role.ADV: the adversary's}), the same structure for every row of a plan (learn_kind's
-    losses: zero where the agent is idle in this row, empty where it learns in no row)."""
+    losses: zero where the agent is idle in this row, empty where it learns in no row).
+
+    `warm` (a traced bool; False: never) makes it a warm-up rollout instead, as `warmup` runs it: the warm-up's
+    players, the key split as warmup splits it, stored, and no updates and no agent's env-step count. The
+    players are chosen and the updates skipped by the traced flag, so both kinds share one copy of the rollout."""
     cfg = p.cfg
-    key, k_roll, k_learn = jax.random.split(ts.key, 3)
-    ts = ts.replace(key=key)
-    if cfg.update_every:
-        ts, r, losses = interleaved(p, ts, row, k_roll, k_learn)
+    if warm is False:
+        key, k_roll, k_learn = jax.random.split(ts.key, 3)
+        ts = ts.replace(key=key)
+        if cfg.update_every:
+            ts, r, losses = interleaved(p, ts, row, k_roll, k_learn)
+        else:
+            r = p.acting.rollout(*training_players(p, ts), ts.alpha, k_roll)
+            ts, losses = learn_step(p, store(p, ts, r), row, k_learn, cfg.updates_per_rollout)
     else:
-        r = p.acting.rollout(*training_players(p, ts), ts.alpha, k_roll)
-        ts, losses = learn_step(p, store(p, ts, r), row, k_learn, cfg.updates_per_rollout)
+        key, k_roll, k_learn = jax.random.split(ts.key, 3)
+        warm_key, k_warm = jax.random.split(ts.key)
+        ts = ts.replace(key=jnp.where(warm, warm_key, key))
+        (pro, dist), (w_pro, w_dist) = training_players(p, ts), warmup_players(p)
+        r = p.acting.rollout(players.choose(warm, w_pro, pro), players.choose(warm, w_dist, dist), ts.alpha,
+                             jnp.where(warm, k_warm, k_roll))
+        ts = store(p, ts, r)
+        # jitted, so that its shapes (the skipped branch's zeros) and the conditional share one trace
+        learned = jax.jit(functools.partial(learn_step, p, ts, row, k_learn, cfg.updates_per_rollout))
+        zeros = zeros_of(jax.eval_shape(learned)[1])
+        ts, losses = jax.lax.cond(warm, lambda: (ts, zeros), learned)
+        row = row._replace(pro=jnp.logical_and(row.pro, ~warm), adv=jnp.logical_and(row.adv, ~warm))
     steps = r.reward.shape[0] * r.reward.shape[1]
     summary = jax.tree.map(jnp.mean, episode_summary(r))
     ts = ts.replace(pro_env_steps=counted(ts.pro_env_steps, row.pro, steps),
@@ -367,14 +396,29 @@ def phase_rows(x: jax.Array, rows: np.ndarray):
     return x[rows]
 
 
-def run_plan(p: Parts, ts: TrainState, plan: Plan):
+def run_plan(p: Parts, ts: TrainState, plan: Plan, warm=None):
     """The plan's rollouts as one scan over its rows (one copy of the rollout and the replay, whatever the
     plan): (ts, {role: its metrics}) for each agent that learns in some row, its metrics (the rollout summaries
-    and its losses) the mean over the rows where it learns, i.e. over its phase."""
+    and its losses) the mean over the rows where it learns, i.e. over its phase.
+
+    `warm` (None: a training iteration): (a traced bool: the call warms up, the warm-up rollouts still to run at
+    this iteration's first row, traced int32). Warming up, the first of the rows run those and the rest are
+    skipped (see chunk)."""
     if not plan.rollouts:
         return ts, {}
     xs, row = plan.scanned()
-    ts, m = jax.lax.scan(lambda s, x: rollout_and_learn(p, s, row(x)), ts, xs, length=plan.rollouts)
+    if warm is None:
+        body = lambda s, x: rollout_and_learn(p, s, row(x))  # noqa: E731
+    else:
+        xs = {"plan": xs, "index": jnp.arange(plan.rollouts)}
+        warming, warm_left = warm
+
+        def body(s, x):
+            # jitted, so that its shapes (the skipped rows' zero metrics) and the conditional share one trace
+            run = jax.jit(lambda s: rollout_and_learn(p, s, row(x["plan"]), warming))
+            skipped = zeros_of(jax.eval_shape(run, s)[1])
+            return jax.lax.cond(warming & (x["index"] >= warm_left), lambda s: (s, skipped), run, s)
+    ts, m = jax.lax.scan(body, ts, xs, length=plan.rollouts)
     metrics = {}
     for who in AGENTS:
         rows = plan.rows(who)
@@ -398,13 +442,15 @@ def both_phases(p: Parts, ts: TrainState):
     return run_plan(p, ts, alternating_plan(p.cfg))
 
 
-def iteration(p: Parts, ts: TrainState, _=None):
+def iteration(p: Parts, ts: TrainState, warm=None):
     """One iteration of the run's plan (p.plan): its rollouts, each followed by its row's updates, then each
     agent's metrics under its prefix ("pro/...", "adv/..."; only an agent that learns in some row), and the
-    iteration and env-step counts."""
-    ts, by_role = run_plan(p, ts, p.plan)
+    iteration and env-step counts. In a warm-up call (`warm`: see run_plan and chunk) its rows run warm-up
+    rollouts instead, or nothing, and the iteration does not count."""
+    ts, by_role = run_plan(p, ts, p.plan, warm)
     metrics = {f"{who}/{k}": v for who, m in by_role.items() for k, v in m.items()}
-    ts = ts.replace(iteration=ts.iteration + 1)
+    counts = 1 if warm is None else (~warm[0]).astype(ts.iteration.dtype)
+    ts = ts.replace(iteration=ts.iteration + counts)
     metrics.update(iteration=ts.iteration, env_steps=ts.env_steps)
     return ts, metrics
 
@@ -413,14 +459,28 @@ def train_chunk(p: Parts, ts: TrainState):
     return jax.lax.scan(functools.partial(iteration, p), ts, None, length=p.cfg.iterations_per_chunk)
 
 
+def chunk(p: Parts, ts: TrainState, warm_left: jax.Array):
+    """train_chunk and the warm-up as one program: with `warm_left` (int32 scalar) 0 a training chunk, as
+    train_chunk; with warm-up rollouts left, the next min(warm_left, rollouts per chunk) of them, as `warmup`
+    runs them (the same states, keys and buffer, bit for bit), in the chunk's own rows (later rows skipped, no
+    iteration counted, metrics meaningless). A run then compiles its physics, networks and replay once for both:
+    on 2 CPU cores the warm-up's own program was 40 % of the XLA time before the first chunk. The host calls
+    it with warm_left = cfg.warmup_rollouts, less the rollouts per chunk each call, until none are left."""
+    per_iteration = p.plan.rollouts
+
+    def body(ts, i):
+        return iteration(p, ts, (warm_left > 0, warm_left - i * per_iteration))
+
+    return jax.lax.scan(body, ts, jnp.arange(p.cfg.iterations_per_chunk, dtype=jnp.int32))
+
+
 def warmup(p: Parts, ts: TrainState) -> TrainState:
     """cfg.warmup_rollouts rollouts of uniform random actions of both agents (the adversary's only where it
-    trains), stored."""
-    source = Source.RANDOM if p.cfg.train_source == Source.ADVERSARY else Source.ZERO
+    trains), stored (warmup_players). `chunk` runs the same inside the training program."""
 
     def body(s, _):
         key, k = jax.random.split(s.key)
-        r = p.acting.rollout(players.uniform(p.acting.size.pro_action), p.agents.disturbance(source), s.alpha, k)
+        r = p.acting.rollout(*warmup_players(p), s.alpha, k)
         return store(p, s.replace(key=key), r), None
 
     ts, _ = jax.lax.scan(body, ts, None, length=p.cfg.warmup_rollouts)
@@ -448,4 +508,5 @@ def make_trainer(env, cfg: TrainConfig, mesh=None, plan: Plan | None = None) -> 
     p = Parts(env=env, cfg=cfg, pro=pro, adv=adv, acting=acting, agents=agents,
               replay=make_replay(env, cfg, size, split), mesh=mesh, plan=plan)
     return Trainer(init=functools.partial(init, p), warmup=functools.partial(warmup, p),
-                   train_chunk=functools.partial(train_chunk, p), acting=acting, agents=agents, pro=pro, adv=adv)
+                   train_chunk=functools.partial(train_chunk, p), acting=acting, agents=agents, pro=pro, adv=adv,
+                   chunk=None if cfg.update_every or not plan.rollouts else functools.partial(chunk, p))

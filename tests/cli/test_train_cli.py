@@ -199,6 +199,10 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
     # summary.json keeps what each program's compile cost and how much of it the persistent cache held.
     assert set(summary["compiles"]) == {"warmup", "chunk", "check", "training_starts_s"}
     assert summary["compiles"]["training_starts_s"] >= summary["compiles"]["chunk"]["seconds"] > 0
+    # the warm-up ran in the chunk's program: its time, and no compile of its own
+    warmup = summary["compiles"].pop("warmup")
+    assert set(warmup) == {"seconds", "in_chunk"} and warmup["in_chunk"] is True
+    assert 0 < warmup["seconds"] < summary["compiles"]["training_starts_s"]
     for name, figures in summary["compiles"].items():
         if name == "training_starts_s":
             continue

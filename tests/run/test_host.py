@@ -93,12 +93,12 @@ def test_nan_stops_training_naming_agent_and_keeps_last_checkpoint(tmp_path, mon
     def poisoned(env, c):
         tr = real(env, c)
 
-        def chunk(ts):
-            ts, m = tr.train_chunk(ts)
-            bad = jax.tree.map(lambda x: x * jnp.nan, ts.adv.critic_params)
-            return ts.replace(adv=ts.adv.replace(critic_params=bad)), m
+        def chunk(ts, warm_left):  # the training chunk (no warm-up left) poisons the adversary's critic
+            out, m = tr.chunk(ts, warm_left)
+            bad = jax.tree.map(lambda x: jnp.where(warm_left > 0, x, x * jnp.nan), out.adv.critic_params)
+            return out.replace(adv=out.adv.replace(critic_params=bad)), m
 
-        return tr._replace(train_chunk=chunk)
+        return tr._replace(chunk=chunk)
 
     monkeypatch.setattr(training, "make_trainer", poisoned)
     with pytest.raises(FloatingPointError, match="adversary") as e:
@@ -121,16 +121,19 @@ def test_time_to_target_is_logged_and_stop_at_target_ends_the_run(tmp_path):
     lines = []
     ts, hist, *_ = train_cli.train(always, str(tmp_path / "a"), stop_at_target=True, target_episodes=8,
                                    log=lines.append)
-    # The chunk compiled beside the warm-up, for the state the warm-up made (no second compile); the check too.
+    # The chunk compiled in the background, and the warm-up ran in its program (no program of its own, no second
+    # compile for the state it made); the check compiled too.
     compiled = [ln for ln in lines if "compiled" in ln]
     # Each with its own figures: tracing, lowering, XLA and what the persistent cache held of it.
     pattern = (r"compiled the (training chunk|target check) in [\d.]+ s \(tracing [\d.]+ s, lowering [\d.]+ s, "
                r"XLA [\d.]+ s; (no persistent cache|no program asked the persistent cache|\d+ of \d+ programs from the persistent cache[^;]*(; \d+ written "
-               r"to it)?); [\d.]+ s waited for it\)(; training starts [\d.]+ s after the start)?")
+               r"to it)?)(; it runs the warm-up too)?; [\d.]+ s waited for it\)")
     assert len(compiled) == 2 and all(re.fullmatch(pattern, ln) for ln in compiled), compiled
-    assert "training starts" in compiled[0] and "training starts" not in compiled[1]
-    assert re.search(r"^warmup: [\d,]+ random env steps in [\d.]+ s, its compile included \(tracing ",
-                     "\n".join(lines), re.M)
+    assert "it runs the warm-up too" in compiled[0] and "training starts" not in "".join(compiled)
+    warm = [ln for ln in lines if ln.startswith("warmup:")]
+    assert len(warm) == 1 and lines.index(warm[0]) > lines.index(compiled[0])
+    assert re.fullmatch(r"warmup: [\d,]+ random env steps in [\d.]+ s, in the training chunk's program; training "
+                        r"starts [\d.]+ s after the start", warm[0]), warm[0]
     assert int(ts.iteration) == always.iterations_per_chunk < always.iterations  # stopped after the first check
     assert hist[-1]["time_to_target_s"] > 0 and "time_to_target_s" not in hist[0]
     never = point_config(target_noise_success=None, target_adversary_success=None)

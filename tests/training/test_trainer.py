@@ -240,3 +240,43 @@ def test_target_bar_needs_every_condition_it_names():
                           rates).any()
     with pytest.raises(ValueError, match="target_noise_success"):
         point_config(target_noise_success=1.5)
+
+
+# ---- the warm-up in the training chunk's program ---------------------------------------------------------------
+def _close(a, b):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x, y = jax.random.key_data(x), jax.random.key_data(y)
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("warmup_rollouts", [1, 11])  # less than one call's rows (4 x 2), and more: two calls
+def test_chunk_runs_the_warm_up_as_warmup_does_then_trains_as_train_chunk(warmup_rollouts):
+    cfg = point_config(warmup_rollouts=warmup_rollouts, pro_rollouts=3, adv_rollouts=1)
+    env = envs.make("PointReach")
+    tr = make_trainer(env, cfg)
+    ts0 = jax.jit(tr.init)(jax.random.key(0))
+    chunk, per_call = jax.jit(tr.chunk), cfg.iterations_per_chunk * 4
+    warmed = jax.jit(tr.warmup)(ts0)
+    ts = ts0
+    for left in range(warmup_rollouts, 0, -per_call):
+        ts, _ = chunk(ts, jnp.int32(left))
+    # the same rollouts into the buffer, the same keys and counts; nothing trained, no iteration counted (the
+    # programs differ, so XLA's float rounding may too)
+    assert int(ts.env_steps) == int(warmed.env_steps) == warmup_rollouts * cfg.num_envs * env.episode_length
+    assert int(ts.iteration) == int(ts.pro_env_steps) == int(ts.adv_env_steps) == 0
+    assert leaves_equal(jax.random.key_data(ts.key), jax.random.key_data(warmed.key))
+    assert leaves_equal(ts.pro, ts0.pro) and leaves_equal(ts.adv, ts0.adv)
+    _close(ts.buffer, warmed.buffer)
+    # with none left it is a training chunk
+    trained, m = chunk(warmed, jnp.int32(0))
+    want, m_want = jax.jit(tr.train_chunk)(warmed)
+    assert int(trained.iteration) == cfg.iterations_per_chunk and not leaves_equal(trained.pro, warmed.pro)
+    assert int(trained.pro_env_steps) == int(want.pro_env_steps) > 0
+    _close(trained, want)
+    _close(m, m_want)
+
+
+def test_interleaved_updates_keep_a_warm_up_program_of_their_own():
+    tr = make_trainer(envs.make("PointReach"), point_config(update_every=5, updates_per_rollout=16))
+    assert tr.chunk is None and tr.warmup is not None
