@@ -116,24 +116,32 @@ def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, 
         log(note)
     if shared is not None:
         return shared.warm_up(ts, cfg, members, log, compiles)
-    t0, kernels_before = time.perf_counter(), compile_cache.warp_kernel_modules()
-    with compile_cache.Tally() as tally:
-        ts = jax.block_until_ready(jax.jit(warmup, donate_argnums=0)(ts))
-    seconds, kernels_after = time.perf_counter() - t0, compile_cache.warp_kernel_modules()
-    log(f"warmup: {first(ts.env_steps):,} random env steps{' per member' if members else ''} in "
-        f"{seconds:.1f} s, its compile included ({tally.describe()})")
-    warp_line = compile_cache.describe_warp_cache(kernels_before, kernels_after)
+    tally = compile_cache.Tally()
+
+    def run():
+        with tally:
+            return jax.jit(warmup, donate_argnums=0)(ts)
+
+    return timed_warm_up(run, members, log, compiles, lambda: f"its compile included ({tally.describe()})",
+                         tally.record)
+
+
+def timed_warm_up(run, members, log, compiles: dict, how, record):
+    """Runs the warm-up (`run()`: the warmed TrainState) and logs its line, ending in `how()`, and what it did to
+    Warp's kernel cache; `compiles` keeps `record(seconds)` and the kernel cache's counts."""
+    t0, before = time.perf_counter(), compile_cache.warp_kernel_modules()
+    ts = jax.block_until_ready(run())
+    seconds, after = time.perf_counter() - t0, compile_cache.warp_kernel_modules()
+    log(f"warmup: {first(ts.env_steps):,} random env steps{' per member' if members else ''} in {seconds:.1f} s, "
+        f"{how()}")
+    warp_line = compile_cache.describe_warp_cache(before, after)
     if warp_line:
         log(warp_line)
-    compiles["warmup"] = tally.record(seconds)
-    record_warp_kernels(compiles, kernels_before, kernels_after)
-    return ts
-
-
-def record_warp_kernels(compiles: dict, before, after) -> None:
+    compiles["warmup"] = record(seconds)
     if after:
         compiles["warp_kernels"] = {"dir": after[0], "modules_before": before[1] if before else 0,
                                     "modules_after": after[1]}
+    return ts
 
 
 class SharedChunk:
@@ -168,19 +176,15 @@ class SharedChunk:
             self.wait(log, compiles, warm=False)
             return ts
         program = self.wait(log, compiles, warm=True)
-        t0, kernels_before = time.perf_counter(), compile_cache.warp_kernel_modules()
-        for left in range(cfg.warmup_rollouts, 0, -self.per_call):
-            ts, _ = program(ts, jax.numpy.int32(left))
-        ts = jax.block_until_ready(ts)
-        seconds, kernels_after = time.perf_counter() - t0, compile_cache.warp_kernel_modules()
-        log(f"warmup: {first(ts.env_steps):,} random env steps{' per member' if members else ''} in "
-            f"{seconds:.1f} s, in the training chunk's program{self.starts(compiles)}")
-        warp_line = compile_cache.describe_warp_cache(kernels_before, kernels_after)
-        if warp_line:
-            log(warp_line)
-        compiles["warmup"] = {"seconds": seconds, "in_chunk": True}
-        record_warp_kernels(compiles, kernels_before, kernels_after)
-        return ts
+
+        def run(ts=ts):
+            for left in range(cfg.warmup_rollouts, 0, -self.per_call):
+                ts, _ = program(ts, jax.numpy.int32(left))
+            return ts
+
+        return timed_warm_up(run, members, log, compiles,
+                             lambda: f"in the training chunk's program{self.starts(compiles)}",
+                             lambda seconds: {"seconds": seconds, "in_chunk": True})
 
     def __call__(self, ts):
         return self.program(ts, self.none_left)
