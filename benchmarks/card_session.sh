@@ -2,7 +2,9 @@
 # One session's GPU measurements for "the card at full speed", in the order that decides the most, on one warm
 # machine after benchmarks/warp_wheel.sh has stashed build/warp/c1 and c2 (carry build/warp/c3 in both calls):
 #
-#   bash benchmarks/card_session.sh 1   # installs c3; the plain user command at seed 0 with both caches cold;
+#   bash benchmarks/card_session.sh 1   # installs c3 (and the Warp kernels built ahead of time that `warp_wheel.sh
+#                                       # kernels` put there: NO_KERNELS=1 leaves them out); the plain user command
+#                                       # at seed 0 with JAX's cache cold;
 #                                       # the physics' latency under Warp (benchmarks/step_latency.py: D'Claw's
 #                                       # fast and fast-10x10ms profiles, the solver loops without conditional
 #                                       # graph nodes, another graph capture mode, 8,192 envs, DoubleArmPick) and
