@@ -155,11 +155,11 @@ install() {
   PYTHONPATH="$SITE${PYTHONPATH:+:$PYTHONPATH}" python3 -c "import warp; print('warp_wheel.sh: import warp', warp.__version__)"
   # kernels built ahead of time (`kernels` above), into Warp's default kernel cache: a run loads them instead of
   # compiling them with NVRTC on first launch
-  read -r _ karch kver _ ksha kn <<< "$(awk '$1 == "kernels"' MANIFEST)"
-  if [ -n "${karch:-}" ] && [ "${NO_KERNELS:-0}" != 1 ]; then
-    [ "$(sha "$karch")" = "$ksha" ] || { echo "warp_wheel.sh: refused: $karch sha256 is not the MANIFEST's"; exit 3; }
+  read -r _ karchive kver _ ksha kn <<< "$(awk '$1 == "kernels"' MANIFEST)"
+  if [ -n "${karchive:-}" ] && [ "${NO_KERNELS:-0}" != 1 ]; then
+    [ "$(sha "$karchive")" = "$ksha" ] || { echo "warp_wheel.sh: refused: $karchive sha256 is not the MANIFEST's"; exit 3; }
     kdir=$(PYTHONPATH="$SITE" python3 -c "from warp._src.thirdparty import appdirs; print(appdirs.user_cache_dir(appname='warp', appauthor='NVIDIA', version='$kver'))")
-    mkdir -p "$kdir" && tar -C "$kdir" -xJf "$karch"
+    mkdir -p "$kdir" && tar -C "$kdir" -xJf "$karchive"
     echo "warp_wheel.sh: $kn kernel modules built ahead of time unpacked into $kdir"
   fi
 }

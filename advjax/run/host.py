@@ -97,7 +97,8 @@ def warm_up(env, cfg: TrainConfig, opts: RunOptions, ts, primary: bool, warmup, 
             shared=None):
     """A fresh run's config.json, its first line (then the lines of `notes`) and the warm-up (random actions into
     the buffer), whose compile figures (and Warp's kernel cache before and after) go into `compiles`. `shared`
-    (a SharedChunk): the warm-up runs in the training chunk's program, waited for here, instead of its own."""
+    (a ChunkProgram of Trainer.chunk): the warm-up runs in the training chunk's program, waited for here,
+    instead of its own."""
     compiles = {} if compiles is None else compiles
     members, run_dir = opts.members, opts.run_dir
     if primary:
@@ -144,10 +145,11 @@ def timed_warm_up(run, members, log, compiles: dict, how, record):
     return ts
 
 
-class SharedChunk:
-    """The training chunk's program where it runs the warm-up too (Trainer.chunk: one compile of the physics,
-    networks and replay for both): its background compile, waited for once, then called with the warm-up
-    rollouts left (warm_up) or none (a training chunk, as train_chunk)."""
+class ChunkProgram:
+    """The training chunk's background compile, waited for once (`wait`: logs its compile line). Where the
+    program is Trainer.chunk (one compile of the physics, networks and replay for the warm-up and training), it
+    runs the warm-up (`warm_up`: called with the warm-up rollouts left), and calling this object runs a
+    training chunk (none left)."""
 
     def __init__(self, future, clock_start: float, per_call: int):
         self.future, self.clock_start, self.per_call, self.program = future, clock_start, per_call, None
@@ -306,8 +308,9 @@ class Trained(NamedTuple):
 def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
     """Runs (or, with opts.resume, resumes) training into opts.run_dir; returns a Trained (final TrainState,
     per-iteration metrics rows, env, trainer). See RunOptions for devices, impl, members and the target check
-    (whose time counts from opts.clock_start, default this call). The training chunk compiles beside the
-    warm-up and the target check beside the first chunk (compile_in_background)."""
+    (whose time counts from opts.clock_start, default this call). The training chunk compiles in the background
+    from the start and runs the warm-up too where it can (Trainer.chunk), and the target check compiles beside
+    the first chunk (compile_in_background)."""
     clock_start = time.perf_counter() if opts.clock_start is None else opts.clock_start
     env, physics_line = make_env(cfg, opts)
     trainer, mesh, (init, warmup, train_chunk, shared_chunk) = make_programs(env, cfg, opts, log)
@@ -337,18 +340,15 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
                       f"({compile_cache.describe()})")
     compiling = compile_in_background(jobs)
     compiles = {}  # what each program's compile cost, for summary.json
-    shared = SharedChunk(compiling[0], clock_start, cfg.iterations_per_chunk * training.make_plan(cfg).rollouts)
+    program = ChunkProgram(compiling[0], clock_start, cfg.iterations_per_chunk * training.make_plan(cfg).rollouts)
     if not opts.resume:
         ts = warm_up(env, cfg, opts, ts, primary, warmup, log, (physics_line, compiling_note), compiles,
-                     shared if shared_chunk is not None else None)
+                     program if shared_chunk is not None else None)
     else:
         log(physics_line)
         log(compiling_note)
-    if shared_chunk is not None:
-        shared.wait(log, compiles, warm=False)  # logged already where it ran the warm-up
-        chunk = shared
-    else:
-        chunk = shared.wait(log, compiles, warm=False)
+    compiled = program.wait(log, compiles, warm=False)  # logged already where it ran the warm-up
+    chunk = program if shared_chunk is not None else compiled
     if shapes_of(ts) != compiled_for:  # the warm-up changed a weak type or a layout: compile for what it made
         t0 = time.perf_counter()
         chunk = jax.jit(train_chunk, donate_argnums=0).lower(ts).compile()

@@ -3,7 +3,7 @@ launched, which on a fresh GPU host takes longer than the rest of a run's start.
 CUDA architecture, on any machine with warp-lang (no GPU needed), into a Warp kernel cache that a GPU run then
 loads instead of compiling:
 
-    python -m advjax.run.warp_kernels --task DClawTurnFixed --physics fast --arch 90 --out build/warp_kernels
+    python -m advjax.run.warp_kernels --task DClawTurnFixed:fast --arch 90 --out build/warp_kernels
     WARP_CACHE_PATH=build/warp_kernels python train.py ...      # or copy its folders into ~/.cache/warp/<version>
 
 How: the task's reset and one step run on Warp's CPU device while every kernel launch is recorded (its module

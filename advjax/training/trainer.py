@@ -359,8 +359,8 @@ def rollout_and_learn(p: Parts, ts: TrainState, row: Row, warm=False):
     players, the key split as warmup splits it, stored, and no updates and no agent's env-step count. The
     players are chosen and the updates skipped by the traced flag, so both kinds share one copy of the rollout."""
     cfg = p.cfg
+    key, k_roll, k_learn = jax.random.split(ts.key, 3)
     if warm is False:
-        key, k_roll, k_learn = jax.random.split(ts.key, 3)
         ts = ts.replace(key=key)
         if cfg.update_every:
             ts, r, losses = interleaved(p, ts, row, k_roll, k_learn)
@@ -368,7 +368,6 @@ def rollout_and_learn(p: Parts, ts: TrainState, row: Row, warm=False):
             r = p.acting.rollout(*training_players(p, ts), ts.alpha, k_roll)
             ts, losses = learn_step(p, store(p, ts, r), row, k_learn, cfg.updates_per_rollout)
     else:
-        key, k_roll, k_learn = jax.random.split(ts.key, 3)
         warm_key, k_warm = jax.random.split(ts.key)
         ts = ts.replace(key=jnp.where(warm, warm_key, key))
         (pro, dist), (w_pro, w_dist) = training_players(p, ts), warmup_players(p)
@@ -462,8 +461,9 @@ def train_chunk(p: Parts, ts: TrainState):
 def chunk(p: Parts, ts: TrainState, warm_left: jax.Array):
     """train_chunk and the warm-up as one program: with `warm_left` (int32 scalar) 0 a training chunk, as
     train_chunk; with warm-up rollouts left, the next min(warm_left, rollouts per chunk) of them, as `warmup`
-    runs them (the same states, keys and buffer, bit for bit), in the chunk's own rows (later rows skipped, no
-    iteration counted, metrics meaningless). A run then compiles its physics, networks and replay once for both:
+    runs them (the same players, keys and counts; the buffer the same up to XLA's float rounding, which differs
+    between the two programs), in the chunk's own rows (later rows skipped, no iteration counted, metrics
+    meaningless). A run then compiles its physics, networks and replay once for both:
     on 2 CPU cores the warm-up's own program was 40 % of the XLA time before the first chunk. The host calls
     it with warm_left = cfg.warmup_rollouts, less the rollouts per chunk each call, until none are left."""
     per_iteration = p.plan.rollouts
