@@ -186,7 +186,10 @@ class Trainer(NamedTuple):
     # (TrainState, warm-up rollouts left: int32 scalar) -> train_chunk's (TrainState, metrics): with 0 left a
     # training chunk, else the warm-up's next rollouts in the same program (its metrics then mean nothing); None
     # where the warm-up cannot share it (interleaved updates). See advjax.training.trainer.chunk.
-    chunk: Callable[[TrainState, jax.Array], tuple[TrainState, dict]] | None = None
+    chunk: Callable[[TrainState, jax.Array], tuple] | None = None
+    # advjax.training.trainer.CheckRows where make_trainer's check_episodes put the target check into `chunk`,
+    # which then returns (TrainState, metrics, {condition: success rate}); None: the check needs its own program
+    check: Any = None
 
 
 class Replay(NamedTuple):

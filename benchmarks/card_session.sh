@@ -14,6 +14,9 @@
 #   bash benchmarks/card_session.sh 2   # the plain command with --physics fast-10x10ms at seeds 0-4 (caches warm
 #                                       # for Warp, each a time limit), then evaluate.py --episodes 100 of seed 0's
 #
+# WARP_DIR (default build/warp/c3): the folder that stage 1 installs from. Two calls instead of three: with
+# results/ moved aside (the tracked tree is then ~2 MB), `PART_MIB=60 bash benchmarks/warp_wheel.sh resplit
+# build/warp2`, stash build/warp2/c1, then stage 1 with WARP_DIR=build/warp2/c2 (carry it).
 # LATENCY_ONLY=1: stage 1 without the two training runs (where the session's device time is short).
 # A call returns at most 8 files, so every item is packed into $OUT/<n>-<name>.tgz as soon as it ends (a call cut
 # short returns what it finished). Every log starts with the card's name (card_<stage>.txt, env.txt).
@@ -44,7 +47,7 @@ ttt() {  # ttt NAME LIMIT [SEED [EXTRA]]: the plain user command (benchmarks/ttt
   pack "$1"
 }
 if [ "$stage" = 1 ]; then
-  bash benchmarks/warp_wheel.sh install build/warp/c3 > "$OUT/install.log" 2>&1 || { tail "$OUT/install.log"; exit 3; }
+  bash benchmarks/warp_wheel.sh install "${WARP_DIR:-build/warp/c3}" > "$OUT/install.log" 2>&1 || { tail "$OUT/install.log"; exit 3; }
   tail -n 2 "$OUT/install.log"
   [ "${LATENCY_ONLY:-0}" = 1 ] || ttt seed0_cold 120
   mkdir -p "$SCRATCH/latency"

@@ -13,6 +13,8 @@
 #                                                   # (advjax.run.warp_kernels; KERNEL_TASKS=TASK:PHYSICS ...)
 #   bash benchmarks/warp_wheel.sh install build/warp/cN  # last call: installs the MJX wheels, joins the parts,
 #                                                        # checks sha256, unpacks warp into /tmp/site
+#   PART_MIB=60 bash benchmarks/warp_wheel.sh resplit build/warp2   # here: the same archive in fewer, larger
+#                                                        # parts, for calls that leave results/ behind (see resplit)
 #
 # build: downloads warp-lang==1.19.0 and mujoco-warp==4.0.0 (pip download, the platform tags of
 # shared/tools/device-wheels.sh), records their sha256, and unpacks warp-lang without what a CUDA run never
@@ -116,6 +118,34 @@ kernels() {  # here, after build: the physics' CUDA kernels built ahead of time,
   tail -n 1 "$last/MANIFEST"
 }
 
+resplit() {  # here, after build (and kernels): the same archive in parts of PART_MIB into NEW (build/warp2/c1 ..),
+  # for a call whose working tree is small: with results/ moved aside the tracked tree is ~2 MB, so two calls
+  # carry the archive (PART_MIB=60: 63 MB, then 17 MB with the wheels and kernels)
+  new=${1:?new folder under build/, e.g. build/warp2}
+  top=$(git rev-parse --show-toplevel)
+  cd "$top"
+  git check-ignore -q "$new/x" || { echo "warp_wheel.sh: $new is not ignored by git; pick it under build/"; exit 2; }
+  last=$(ls -d "$DEST"/c* | sort -V | tail -1)
+  tmp=$(mktemp -d)
+  cat $(for p in $(awk '$1 == "part" {print $2}' "$last/MANIFEST"); do ls "$DEST"/c*/"$p"; done) > "$tmp/warp-slim.tar.xz"
+  want=$(awk '$1 == "archive" {print $4}' "$last/MANIFEST")
+  [ "$(sha "$tmp/warp-slim.tar.xz")" = "$want" ] || { echo "warp_wheel.sh: the joined parts of $DEST are not the MANIFEST's archive"; exit 3; }
+  (cd "$tmp" && split -b "${PART_MIB}M" -d -a 2 warp-slim.tar.xz warp-slim.tar.xz.part && rm warp-slim.tar.xz)
+  parts=("$tmp"/warp-slim.tar.xz.part*)
+  n=${#parts[@]}
+  rm -rf "$new"
+  { grep -Ev '^(part|parts) ' "$last/MANIFEST"
+    for p in "${parts[@]}"; do echo "part $(basename "$p") $(stat -c %s "$p") $(sha "$p")"; done
+    echo "parts $n"; } > "$tmp/MANIFEST"
+  i=0
+  for p in "${parts[@]}"; do
+    i=$((i + 1)); mkdir -p "$new/c$i"; mv "$p" "$new/c$i/"; cp "$tmp/MANIFEST" "$new/c$i/"
+  done
+  find "$last" -maxdepth 1 -type f ! -name 'warp-slim.tar.xz.part*' ! -name MANIFEST -exec cp {} "$new/c$n/" \;
+  rm -rf "$tmp"
+  du -sh "$new"/c*
+}
+
 check_part() {  # check_part FILE: its sha256 against the MANIFEST beside it
   local want got
   want=$(awk -v p="$(basename "$1")" '$1 == "part" && $2 == p {print $4}' "$(dirname "$1")/MANIFEST")
@@ -169,5 +199,6 @@ case "$cmd" in
   stash) stash "${2:-}" ;;
   install) install "${2:-}" ;;
   kernels) kernels ;;
-  *) echo "usage: bash benchmarks/warp_wheel.sh build | kernels | stash DIR | install DIR" >&2; exit 2 ;;
+  resplit) resplit "${2:-}" ;;
+  *) echo "usage: bash benchmarks/warp_wheel.sh build | kernels | resplit NEW | stash DIR | install DIR" >&2; exit 2 ;;
 esac

@@ -70,7 +70,7 @@ def make_programs(env, cfg: TrainConfig, opts: RunOptions, log):
         raise InputError("population training runs on one device; pass --devices 1")
     mesh = make_device_mesh(1 if members else opts.devices)  # None on one device: the single-device program
     try:
-        trainer = training.make_trainer(env, cfg) if mesh is None else training.make_trainer(env, cfg, mesh=mesh)
+        trainer = training.make_trainer(env, cfg, mesh=mesh, check_episodes=opts.target_episodes)
     except ValueError as e:  # a config that does not fit the task (or the devices)
         raise InputError(f"{e}; change it or pick another --devices" if mesh is not None else str(e)) from None
     if mesh is not None:
@@ -151,9 +151,11 @@ class ChunkProgram:
     runs the warm-up (`warm_up`: called with the warm-up rollouts left), and calling this object runs a
     training chunk (none left)."""
 
-    def __init__(self, future, clock_start: float, per_call: int):
+    def __init__(self, future, clock_start: float, per_call: int, checks: bool = False):
         self.future, self.clock_start, self.per_call, self.program = future, clock_start, per_call, None
+        self.checks = checks  # the program runs the target check too (Trainer.check)
         self.none_left = jax.numpy.int32(0)
+        self.rates = None  # the target check's rates of the last chunk, where the program runs the check too
 
     def wait(self, log, compiles: dict, warm: bool):
         """The compiled program, once compiled; logs its compile line (with the moment training starts, unless
@@ -162,7 +164,8 @@ class ChunkProgram:
             t0 = time.perf_counter()
             self.program, seconds, tally = self.future.result()
             waited = time.perf_counter() - t0
-            note = "; it runs the warm-up too" if warm else ""
+            runs = [w for w, on in (("the warm-up", warm), ("the target check", self.checks)) if on]
+            note = f"; it runs {' and '.join(runs)} too" if runs else ""
             log(f"compiled the training chunk in {seconds:.1f} s ({tally.describe()}{note}; {waited:.1f} s waited "
                 f"for it){'' if warm else self.starts(compiles)}")
             compiles["chunk"] = tally.record(seconds)
@@ -181,7 +184,7 @@ class ChunkProgram:
 
         def run(ts=ts):
             for left in range(cfg.warmup_rollouts, 0, -self.per_call):
-                ts, _ = program(ts, jax.numpy.int32(left))
+                ts = program(ts, jax.numpy.int32(left))[0]
             return ts
 
         return timed_warm_up(run, members, log, compiles,
@@ -189,7 +192,10 @@ class ChunkProgram:
                              lambda seconds: {"seconds": seconds, "in_chunk": True})
 
     def __call__(self, ts):
-        return self.program(ts, self.none_left)
+        out = self.program(ts, self.none_left)
+        if len(out) == 3:  # the chunk ran the target check too (Trainer.check)
+            self.rates = out[2]
+        return out[:2]
 
 
 # ---- the chunk loop ---------------------------------------------------------------------------------------------
@@ -309,8 +315,8 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
     """Runs (or, with opts.resume, resumes) training into opts.run_dir; returns a Trained (final TrainState,
     per-iteration metrics rows, env, trainer). See RunOptions for devices, impl, members and the target check
     (whose time counts from opts.clock_start, default this call). The training chunk compiles in the background
-    from the start and runs the warm-up too where it can (Trainer.chunk), and the target check compiles beside
-    the first chunk (compile_in_background)."""
+    from the start and runs the warm-up and the target check too where it can (Trainer.chunk, Trainer.check),
+    else the target check compiles beside the first chunk (compile_in_background)."""
     clock_start = time.perf_counter() if opts.clock_start is None else opts.clock_start
     env, physics_line = make_env(cfg, opts)
     trainer, mesh, (init, warmup, train_chunk, shared_chunk) = make_programs(env, cfg, opts, log)
@@ -332,15 +338,22 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
         jobs = [(jax.jit(shared_chunk, donate_argnums=0), (compiled_for, jax.numpy.int32(0)))]
     else:
         jobs = [(jax.jit(train_chunk, donate_argnums=0), (compiled_for,))]
+    in_chunk = shared_chunk is not None and trainer.check is not None  # the check runs in the chunk's program
     if opts.target_episodes:
         watch = TargetWatch(env, cfg, opts.target_episodes, len(members) if members else 1, bool(members),
                             clock_start, None if opts.quiet else log)
-        jobs.append((watch.check, check_args(compiled_for)))
-    compiling_note = (f"compiling the training chunk{' and the target check' if watch else ''} in the background "
-                      f"({compile_cache.describe()})")
+        if not in_chunk:
+            jobs.append((watch.check, check_args(compiled_for)))
+    what = ("the training chunk" + (" (it runs the target check too)" if in_chunk else "")
+            + (" and the target check" if watch and not in_chunk else ""))
+    compiling_note = f"compiling {what} in the background ({compile_cache.describe()})"
     compiling = compile_in_background(jobs)
     compiles = {}  # what each program's compile cost, for summary.json
-    program = ChunkProgram(compiling[0], clock_start, cfg.iterations_per_chunk * training.make_plan(cfg).rollouts)
+    program = ChunkProgram(compiling[0], clock_start, cfg.iterations_per_chunk * training.make_plan(cfg).rollouts,
+                           checks=in_chunk)
+    if in_chunk:
+        watch.in_chunk(program)
+        compiles["check"] = {"in_chunk": True}
     if not opts.resume:
         ts = warm_up(env, cfg, opts, ts, primary, warmup, log, (physics_line, compiling_note), compiles,
                      program if shared_chunk is not None else None)
@@ -354,9 +367,10 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
         chunk = jax.jit(train_chunk, donate_argnums=0).lower(ts).compile()
         log(f"the warm-up changed the state's types; compiled the training chunk again in "
             f"{time.perf_counter() - t0:.1f} s")
-        if watch:
-            watch.compiled = None
-    elif watch:
+        if watch:  # train_chunk runs no check: the check's own program, compiled on first use
+            watch.compiled, watch.rates_from = None, None
+            compiles.pop("check", None)
+    elif watch and not in_chunk:
         watch.compiled = compiling[1]
     if watch:
         watch.compiles = compiles

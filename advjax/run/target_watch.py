@@ -16,12 +16,20 @@ class TargetWatch:
         self.cfg, self.episodes, self.clock_start, self.log = cfg, episodes, clock_start, log
         self.check = make_target_check(env, cfg, episodes, population)
         self.compiled = None  # a Future of the compiled check where it compiles beside the first chunk (train())
+        self.rates_from = None  # a host.ChunkProgram whose chunk runs the check (in_chunk), else None
         self.times = [None] * n_members
         self.compiles = {}  # the check's compile figures land here as "check" (train() passes its own dict)
+
+    def in_chunk(self, program) -> None:
+        """Reads the rates from the training chunk's program (`program.rates` after each chunk, Trainer.check)
+        instead of running a program of its own."""
+        self.rates_from, self.compiled = program, None
 
     def __call__(self, ts) -> list:
         """Each member's metrics-row fields: check/<condition> success rates and time_to_target_s (None
         until reached)."""
+        if self.rates_from is not None:
+            return self.reached(jax.device_get(self.rates_from.rates))
         if self.compiled is not None:  # the first check: wait for its compiled program, then always use it
             t0 = time.perf_counter()
             self.check, seconds, tally = self.compiled.result()
@@ -30,7 +38,9 @@ class TargetWatch:
             if self.log is not None:
                 self.log(f"compiled the target check in {seconds:.1f} s ({tally.describe()}; "
                          f"{time.perf_counter() - t0:.1f} s waited for it)")
-        rates = jax.device_get(self.check(*check_args(ts)))
+        return self.reached(jax.device_get(self.check(*check_args(ts))))
+
+    def reached(self, rates: dict) -> list:
         now = time.perf_counter() - self.clock_start
         met = np.atleast_1d(target_met(self.cfg, rates))
         self.times = [now if t is None and m else t for t, m in zip(self.times, met)]

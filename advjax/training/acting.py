@@ -57,7 +57,7 @@ class Steps(NamedTuple):
 class Acting(NamedTuple):
     """Pure functions stepping `episodes` envs together, built by make_acting."""
 
-    reset: Callable[..., Any]  # (key, env_params=None) -> batched env State [episodes]
+    reset: Callable[..., Any]  # (key, env_params=None, keys=None) -> batched env State [episodes]
     steps: Callable[..., Steps]  # (states, step_keys [n], protagonist, disturbance, alpha, capture=None) -> Steps
     rollout: Callable[..., Rollout]  # (protagonist, disturbance, alpha, key, env_params=None, capture=None)
     size: Sizes
@@ -70,9 +70,10 @@ def make_acting(env, mode: str, episodes: int, batch_split: Callable = lambda tr
     goal_task, B, T = is_goal_task(env), episodes, env.episode_length
     adv_view = views(env, mode)[1]
 
-    def reset(key, env_params=None):
+    def reset(key, env_params=None, keys=None):
+        """The batch reset from `key` split over the envs, or from each env's own key of `keys` ([B])."""
         one = env.reset if env_params is None else (lambda k: env.reset(k, env_params))
-        return batch_split(jax.vmap(one)(jax.random.split(key, B)))
+        return batch_split(jax.vmap(one)(jax.random.split(key, B) if keys is None else keys))
 
     def steps(states, step_keys, protagonist: Policy, disturbance_: Policy, alpha, capture=None) -> Steps:
         """len(step_keys) steps of the whole batch from `states`. `capture` (static, e.g. for videos): a function

@@ -70,6 +70,7 @@ from advjax.training import players
 from advjax.training.acting import (Acting, agent_input, episode_summary, init_obs_stats, make_acting, update_obs_stats)
 from advjax.config import TrainConfig
 from advjax.training.players import Agents, Lineup, is_goal_task, sizes
+from advjax.training.target import CHECK_KEY, conditions
 from advjax.agents.replay import make_replay
 from advjax.agents.sac import SAC, make_sac, mean_metrics
 from advjax.types import Replay, Role, Rollout, Schedule, Source, Trainer, TrainState
@@ -150,6 +151,41 @@ class Row(NamedTuple):
         return tuple(any(k[i] for k in self.kinds) for i in range(len(AGENTS)))
 
 
+class CheckRows(NamedTuple):
+    """The target check (advjax.training.target: `episodes` per condition, the protagonist deterministic, one
+    fixed key) as rollouts of the training chunk's own rows, so that its physics is the chunk's: the chunk's
+    last `iterations` iterations run `rows` rollouts of num_envs envs whose envs lay the conditions' episodes out
+    one after another (env j of check row r is slot r * num_envs + j: condition slot // episodes, episode slot %
+    episodes; slots past the last condition idle), store nothing, update no agent and count nothing. An episode's
+    reset key is that of the check's own program, so with num_envs = episodes the rows replay its episodes."""
+
+    names: tuple  # the conditions (advjax.training.target.conditions)
+    alphas: np.ndarray  # [conditions]
+    learned: np.ndarray  # [conditions] bool: the run's own adversary disturbs (else uniform noise)
+    episodes: int  # per condition
+    rows: int  # check rollouts
+    iterations: int  # the chunk iterations they take (the rest of their rows skipped)
+
+    def layout(self, num_envs: int, row: jax.Array):
+        """Check row `row`'s envs (traced index): (condition index, episode index, whether the slot is used), [B]."""
+        slot = row * num_envs + jnp.arange(num_envs)
+        n = len(self.names)
+        return jnp.minimum(slot // self.episodes, n - 1), slot % self.episodes, slot < n * self.episodes
+
+
+def check_rows(cfg: TrainConfig, plan: Plan, episodes: int) -> CheckRows | None:
+    """The check of `episodes` per condition as chunk rows, or None where the chunk cannot run it (interleaved
+    updates, a plan without rollouts) or its rows would step more than twice the envs it uses (num_envs much
+    larger than the check: its own program of 3 x episodes envs is cheaper there)."""
+    if not episodes or cfg.update_every or not plan.rollouts:
+        return None
+    c = conditions(cfg)
+    rows = -(-len(c.names) * episodes // cfg.num_envs)
+    if rows * cfg.num_envs > 2 * len(c.names) * episodes:
+        return None
+    return CheckRows(c.names, c.alphas, c.learned, episodes, rows, -(-rows // plan.rollouts))
+
+
 def alternating_plan(cfg: TrainConfig) -> Plan:
     """Algorithm 1: pro_rollouts rows where the protagonist learns, then adv_rollouts where the adversary does
     (none where it does not learn: normal SAC)."""
@@ -220,6 +256,7 @@ class Parts(NamedTuple):
     replay: Replay
     mesh: Any  # None: one device
     plan: Plan  # who learns after each rollout of an iteration
+    check: CheckRows | None = None  # the target check as rows of the training chunk
 
     def split(self, tree):
         return sharding.constrain_batch(tree, self.mesh)
@@ -349,41 +386,84 @@ def warmup_players(p: Parts) -> tuple[players.Policy, players.Policy]:
     return players.uniform(p.acting.size.pro_action), p.agents.disturbance(source)
 
 
-def rollout_and_learn(p: Parts, ts: TrainState, row: Row, warm=False):
+class Special(NamedTuple):
+    """What a row of a warm-up call or of the check runs instead of training (traced; see chunk)."""
+
+    warm: Any = False  # a warm-up rollout: the warm-up's players and keys, stored, no updates
+    check: Any = False  # a check rollout: the check's players, keys and amplitudes, nothing stored
+    check_row: Any = 0  # which check row (CheckRows.layout)
+
+
+def check_players(p: Parts, ts: TrainState, cond: jax.Array):
+    """The check's disturbance per env of a check row: the run's own adversary (sampling) where its condition's
+    `learned` holds, else uniform noise."""
+    noise = players.uniform(p.acting.size.adv_action)
+    if not p.check.learned.any():
+        return noise
+    own = jnp.asarray(p.check.learned)[cond][:, None]
+    adversary = p.agents.adversary(ts.adv.actor_params, ts.obs_stats)
+    return lambda state, key: jnp.where(own, adversary(state, key), noise(state, key))
+
+
+def rollout_and_learn(p: Parts, ts: TrainState, row: Row, special: Special | None = None):
     """One rollout of the training disturbance, stored, and the updates of the agent(s) that learn in the plan
     row `row`, whose env-step counters count the rollout: (ts, {"rollout": the rollout's summary, Role.PRO: the
     protagonist's losses, Role.ADV: the adversary's}), the same structure for every row of a plan (learn_kind's
     losses: zero where the agent is idle in this row, empty where it learns in no row).
 
-    `warm` (a traced bool; False: never) makes it a warm-up rollout instead, as `warmup` runs it: the warm-up's
-    players, the key split as warmup splits it, stored, and no updates and no agent's env-step count. The
-    players are chosen and the updates skipped by the traced flag, so both kinds share one copy of the rollout."""
+    `special` (None: a training row) may make it, by traced flags, a warm-up rollout instead (as `warmup` runs
+    it: the warm-up's players, the key split as warmup splits it, stored, no updates and no agent's env-step
+    count) or, where the run has CheckRows (p.check), a check rollout (its players, fixed keys and amplitudes;
+    nothing stored, no updates, the run's key untouched; "check" then holds the row's successes per condition).
+    The players are chosen and the updates skipped by the flags, so every kind shares one copy of the rollout."""
     cfg = p.cfg
     key, k_roll, k_learn = jax.random.split(ts.key, 3)
-    if warm is False:
+    if special is None:
         ts = ts.replace(key=key)
         if cfg.update_every:
             ts, r, losses = interleaved(p, ts, row, k_roll, k_learn)
         else:
             r = p.acting.rollout(*training_players(p, ts), ts.alpha, k_roll)
             ts, losses = learn_step(p, store(p, ts, r), row, k_learn, cfg.updates_per_rollout)
+        extra = {}
     else:
+        warm, check = special.warm, special.check
         warm_key, k_warm = jax.random.split(ts.key)
-        ts = ts.replace(key=jnp.where(warm, warm_key, key))
+        ts = ts.replace(key=jnp.where(check, ts.key, jnp.where(warm, warm_key, key)))
         (pro, dist), (w_pro, w_dist) = training_players(p, ts), warmup_players(p)
-        r = p.acting.rollout(players.choose(warm, w_pro, pro), players.choose(warm, w_dist, dist), ts.alpha,
-                             jnp.where(warm, k_warm, k_roll))
-        ts = store(p, ts, r)
+        alpha, roll_key, reset_keys = ts.alpha, jnp.where(warm, k_warm, k_roll), None
+        if p.check is not None:
+            cond, episode, used = p.check.layout(cfg.num_envs, special.check_row)
+            pro = p.agents.protagonist(ts.pro.actor_params, ts.obs_stats, deterministic=check)
+            dist = players.choose(check, check_players(p, ts, cond), dist)
+            alpha = jnp.where(check, jnp.asarray(p.check.alphas)[cond][:, None], alpha)
+            roll_key = jnp.where(check, jax.random.key(CHECK_KEY), roll_key)
+            # each check env resets as its episode does in the check's own program (make_target_check)
+            reset_keys = lambda k: jnp.where(check, jax.random.split(k, p.check.episodes)[episode],  # noqa: E731
+                                             jax.random.split(k, cfg.num_envs))
+        # acting.rollout's reset and steps, with the check's reset keys where it has them
+        k_reset, k_steps = jax.random.split(roll_key)
+        states = p.acting.reset(k_reset, keys=None if reset_keys is None else reset_keys(k_reset))
+        r = p.acting.steps(states, jax.random.split(k_steps, p.env.episode_length), players.choose(warm, w_pro, pro),
+                           players.choose(warm, w_dist, dist), alpha).rollout
+        if p.check is not None:
+            ts = jax.lax.cond(check, lambda: ts, lambda: store(p, ts, r))
+            won = episode_summary(r)["success_once"] * used
+            hits = jnp.zeros(len(p.check.names), won.dtype).at[cond].add(won)
+            extra = {"check": jnp.where(check, hits, 0.0)}
+        else:
+            ts, extra = store(p, ts, r), {}
         # jitted, so that its shapes (the skipped branch's zeros) and the conditional share one trace
         learned = jax.jit(functools.partial(learn_step, p, ts, row, k_learn, cfg.updates_per_rollout))
         zeros = zeros_of(jax.eval_shape(learned)[1])
-        ts, losses = jax.lax.cond(warm, lambda: (ts, zeros), learned)
-        row = row._replace(pro=jnp.logical_and(row.pro, ~warm), adv=jnp.logical_and(row.adv, ~warm))
+        idle = jnp.logical_or(warm, check)
+        ts, losses = jax.lax.cond(idle, lambda: (ts, zeros), learned)
+        row = row._replace(pro=jnp.logical_and(row.pro, ~idle), adv=jnp.logical_and(row.adv, ~idle))
     steps = r.reward.shape[0] * r.reward.shape[1]
     summary = jax.tree.map(jnp.mean, episode_summary(r))
     ts = ts.replace(pro_env_steps=counted(ts.pro_env_steps, row.pro, steps),
                     adv_env_steps=counted(ts.adv_env_steps, row.adv, steps))
-    return ts, {"rollout": summary, **losses}
+    return ts, {"rollout": summary, **losses, **extra}
 
 
 def phase_rows(x: jax.Array, rows: np.ndarray):
@@ -395,34 +475,40 @@ def phase_rows(x: jax.Array, rows: np.ndarray):
     return x[rows]
 
 
-def run_plan(p: Parts, ts: TrainState, plan: Plan, warm=None):
+def run_plan(p: Parts, ts: TrainState, plan: Plan, special=None):
     """The plan's rollouts as one scan over its rows (one copy of the rollout and the replay, whatever the
     plan): (ts, {role: its metrics}) for each agent that learns in some row, its metrics (the rollout summaries
     and its losses) the mean over the rows where it learns, i.e. over its phase.
 
-    `warm` (None: a training iteration): (a traced bool: the call warms up, the warm-up rollouts still to run at
-    this iteration's first row, traced int32). Warming up, the first of the rows run those and the rest are
-    skipped (see chunk)."""
+    `special` (None: a training iteration) is a chunk iteration's traced (warming, warm-up rollouts still to
+    run at its first row, checking, its first check row): warming, the first rows run those warm-up rollouts;
+    checking, they run the check rows left (p.check.rows); the rest are skipped (see chunk). With check rows the
+    metrics hold "check", the iteration's successes per condition."""
     if not plan.rollouts:
         return ts, {}
     xs, row = plan.scanned()
-    if warm is None:
+    if special is None:
         body = lambda s, x: rollout_and_learn(p, s, row(x))  # noqa: E731
     else:
         xs = {"plan": xs, "index": jnp.arange(plan.rollouts)}
-        warming, warm_left = warm
+        warming, warm_left, checking, check_first = special
+        n_check = p.check.rows if p.check is not None else 0
 
         def body(s, x):
+            kind = Special(warm=warming, check=checking, check_row=check_first + x["index"])
             # jitted, so that its shapes (the skipped rows' zero metrics) and the conditional share one trace
-            run = jax.jit(lambda s: rollout_and_learn(p, s, row(x["plan"]), warming))
+            run = jax.jit(lambda s: rollout_and_learn(p, s, row(x["plan"]), kind))
             skipped = zeros_of(jax.eval_shape(run, s)[1])
-            return jax.lax.cond(warming & (x["index"] >= warm_left), lambda s: (s, skipped), run, s)
+            skip = (warming & (x["index"] >= warm_left)) | (checking & (kind.check_row >= n_check))
+            return jax.lax.cond(skip, lambda s: (s, skipped), run, s)
     ts, m = jax.lax.scan(body, ts, xs, length=plan.rollouts)
     metrics = {}
     for who in AGENTS:
         rows = plan.rows(who)
         if rows.size:
             metrics[who] = mean_metrics(jax.tree.map(lambda x: phase_rows(x, rows), {**m["rollout"], **m[who]}))
+    if "check" in m:
+        metrics["check"] = m["check"].sum(0)
     return ts, metrics
 
 
@@ -441,16 +527,19 @@ def both_phases(p: Parts, ts: TrainState):
     return run_plan(p, ts, alternating_plan(p.cfg))
 
 
-def iteration(p: Parts, ts: TrainState, warm=None):
+def iteration(p: Parts, ts: TrainState, special=None):
     """One iteration of the run's plan (p.plan): its rollouts, each followed by its row's updates, then each
     agent's metrics under its prefix ("pro/...", "adv/..."; only an agent that learns in some row), and the
-    iteration and env-step counts. In a warm-up call (`warm`: see run_plan and chunk) its rows run warm-up
-    rollouts instead, or nothing, and the iteration does not count."""
-    ts, by_role = run_plan(p, ts, p.plan, warm)
+    iteration and env-step counts. In a warm-up or check iteration of a chunk (`special`: see run_plan and
+    chunk) its rows run warm-up or check rollouts instead, or nothing, and the iteration does not count."""
+    ts, by_role = run_plan(p, ts, p.plan, special)
+    check = by_role.pop("check", None)
     metrics = {f"{who}/{k}": v for who, m in by_role.items() for k, v in m.items()}
-    counts = 1 if warm is None else (~warm[0]).astype(ts.iteration.dtype)
+    counts = 1 if special is None else (~(special[0] | special[2])).astype(ts.iteration.dtype)
     ts = ts.replace(iteration=ts.iteration + counts)
     metrics.update(iteration=ts.iteration, env_steps=ts.env_steps)
+    if check is not None:
+        metrics["check"] = check
     return ts, metrics
 
 
@@ -465,13 +554,28 @@ def chunk(p: Parts, ts: TrainState, warm_left: jax.Array):
     between the two programs), in the chunk's own rows (later rows skipped, no iteration counted, metrics
     meaningless). A run then compiles its physics, networks and replay once for both:
     on 2 CPU cores the warm-up's own program was 40 % of the XLA time before the first chunk. The host calls
-    it with warm_left = cfg.warmup_rollouts, less the rollouts per chunk each call, until none are left."""
-    per_iteration = p.plan.rollouts
+    it with warm_left = cfg.warmup_rollouts, less the rollouts per chunk each call, until none are left.
+
+    Where the run has CheckRows (p.check, make_trainer's check_episodes), a training chunk then runs the target
+    check in p.check.iterations more iterations of the same rows, and the program returns (ts, metrics, each
+    condition's success rate: {name: rate}), the rates meaningless in a warm-up call; so the check compiles no
+    physics of its own either."""
+    per_iteration, n = p.plan.rollouts, p.cfg.iterations_per_chunk
+    extra = p.check.iterations if p.check is not None else 0
+    warming = warm_left > 0
 
     def body(ts, i):
-        return iteration(p, ts, (warm_left > 0, warm_left - i * per_iteration))
+        # a warm-up call's check iterations are warm-up iterations with no rollout left: all rows skipped
+        checking = (i >= n) & ~warming
+        left = jnp.where(i < n, warm_left - i * per_iteration, 0)
+        return iteration(p, ts, (warming, left, checking, (i - n) * per_iteration))
 
-    return jax.lax.scan(body, ts, jnp.arange(p.cfg.iterations_per_chunk, dtype=jnp.int32))
+    ts, metrics = jax.lax.scan(body, ts, jnp.arange(n + extra, dtype=jnp.int32))
+    if p.check is None:
+        return ts, metrics
+    hits = metrics.pop("check")[n:].sum(0) / p.check.episodes
+    metrics = jax.tree.map(lambda x: x[:n], metrics)
+    return ts, metrics, {name: hits[i] for i, name in enumerate(p.check.names)}
 
 
 def warmup(p: Parts, ts: TrainState) -> TrainState:
@@ -487,11 +591,14 @@ def warmup(p: Parts, ts: TrainState) -> TrainState:
     return ts
 
 
-def make_trainer(env, cfg: TrainConfig, mesh=None, plan: Plan | None = None) -> Trainer:
+def make_trainer(env, cfg: TrainConfig, mesh=None, plan: Plan | None = None, check_episodes: int = 0) -> Trainer:
     """Builds the pure functions of a run on `env` (an advjax env object).
 
     `plan` (default make_plan(cfg), the plan of cfg.schedule) says who learns after each rollout of an
     iteration.
+
+    `check_episodes` (per condition; 0: none) puts the target check into `chunk` where it fits (check_rows;
+    Trainer.check then describes it, else it is None and the check needs its own program).
 
     `mesh` (advjax.training.sharding.make_mesh) spreads the run over its devices: env states, stored rows, the replay
     buffer's rows and every sampled batch are split along their leading axis, the rest is replicated. None
@@ -505,8 +612,10 @@ def make_trainer(env, cfg: TrainConfig, mesh=None, plan: Plan | None = None) -> 
     split = lambda tree: sharding.constrain_batch(tree, mesh)  # noqa: E731
     acting = make_acting(env, cfg.disturbance_mode, cfg.num_envs, split)
     agents = players.make_agents(env, Lineup.of(cfg), pro.act, adv.act)
+    shared = not cfg.update_every and plan.rollouts  # the warm-up (and the check) can run in the chunk
     p = Parts(env=env, cfg=cfg, pro=pro, adv=adv, acting=acting, agents=agents,
-              replay=make_replay(env, cfg, size, split), mesh=mesh, plan=plan)
+              replay=make_replay(env, cfg, size, split), mesh=mesh, plan=plan,
+              check=check_rows(cfg, plan, check_episodes) if shared else None)
     return Trainer(init=functools.partial(init, p), warmup=functools.partial(warmup, p),
                    train_chunk=functools.partial(train_chunk, p), acting=acting, agents=agents, pro=pro, adv=adv,
-                   chunk=None if cfg.update_every or not plan.rollouts else functools.partial(chunk, p))
+                   chunk=functools.partial(chunk, p) if shared else None, check=p.check)

@@ -194,7 +194,7 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
     # Which physics backend steps it, and why (PointReach has no MuJoCo model).
     assert printed[1] == f"physics: pure JAX on {device} (PointReach is not simulated by MuJoCo)"
     # Before the compile, what compiles and what the compilation cache holds.
-    assert re.fullmatch(r"compiling the training chunk and the target check in the background \((JAX's compilation "
+    assert re.fullmatch(r"compiling the training chunk \(it runs the target check too\) in the background \((JAX's compilation "
                         r"cache in .* (is empty|holds \d+ programs).*|no compilation cache.*)\)", printed[2]), printed[2]
     # summary.json keeps what each program's compile cost and how much of it the persistent cache held.
     assert set(summary["compiles"]) == {"warmup", "chunk", "check", "training_starts_s"}
@@ -203,6 +203,8 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
     warmup = summary["compiles"].pop("warmup")
     assert set(warmup) == {"seconds", "in_chunk"} and warmup["in_chunk"] is True
     assert 0 < warmup["seconds"] < summary["compiles"]["training_starts_s"]
+    # so did the target check: no program of its own
+    assert summary["compiles"].pop("check") == {"in_chunk": True}
     for name, figures in summary["compiles"].items():
         if name == "training_starts_s":
             continue

@@ -90,13 +90,13 @@ def test_nan_stops_training_naming_agent_and_keeps_last_checkpoint(tmp_path, mon
 
     real = training.make_trainer
 
-    def poisoned(env, c):
-        tr = real(env, c)
+    def poisoned(env, c, **kw):
+        tr = real(env, c, **kw)
 
         def chunk(ts, warm_left):  # the training chunk (no warm-up left) poisons the adversary's critic
-            out, m = tr.chunk(ts, warm_left)
+            out, *rest = tr.chunk(ts, warm_left)
             bad = jax.tree.map(lambda x: jnp.where(warm_left > 0, x, x * jnp.nan), out.adv.critic_params)
-            return out.replace(adv=out.adv.replace(critic_params=bad)), m
+            return (out.replace(adv=out.adv.replace(critic_params=bad)), *rest)
 
         return tr._replace(chunk=chunk)
 
@@ -121,15 +121,22 @@ def test_time_to_target_is_logged_and_stop_at_target_ends_the_run(tmp_path):
     lines = []
     ts, hist, *_ = train_cli.train(always, str(tmp_path / "a"), stop_at_target=True, target_episodes=8,
                                    log=lines.append)
-    # The chunk compiled in the background, and the warm-up ran in its program (no program of its own, no second
-    # compile for the state it made); the check compiled too.
+    # The chunk compiled in the background, and the warm-up and the check ran in its program (no program of their
+    # own, no second compile for the state the warm-up made).
     compiled = [ln for ln in lines if "compiled" in ln]
     # Each with its own figures: tracing, lowering, XLA and what the persistent cache held of it.
     pattern = (r"compiled the (training chunk|target check) in [\d.]+ s \(tracing [\d.]+ s, lowering [\d.]+ s, "
                r"XLA [\d.]+ s; (no persistent cache|no program asked the persistent cache|\d+ of \d+ programs from the persistent cache[^;]*(; \d+ written "
-               r"to it)?)(; it runs the warm-up too)?; [\d.]+ s waited for it\)")
-    assert len(compiled) == 2 and all(re.fullmatch(pattern, ln) for ln in compiled), compiled
-    assert "it runs the warm-up too" in compiled[0] and "training starts" not in "".join(compiled)
+               r"to it)?)(; it runs the warm-up( and the target check)? too)?; [\d.]+ s waited for it\)")
+    assert len(compiled) == 1 and re.fullmatch(pattern, compiled[0]), compiled
+    assert "it runs the warm-up and the target check too" in compiled[0] and "training starts" not in compiled[0]
+    assert "(it runs the target check too)" in next(ln for ln in lines if ln.startswith("compiling"))
+    # A check of 2 episodes a condition would idle 10 of a row's 16 envs: it compiles a program of its own.
+    lines_own = []
+    train_cli.train(always, str(tmp_path / "own"), stop_at_target=True, target_episodes=2, log=lines_own.append)
+    compiled_own = [ln for ln in lines_own if "compiled" in ln]
+    assert len(compiled_own) == 2 and all(re.fullmatch(pattern, ln) for ln in compiled_own), compiled_own
+    assert "compiled the target check" in compiled_own[1] and "target check too" not in compiled_own[0]
     warm = [ln for ln in lines if ln.startswith("warmup:")]
     assert len(warm) == 1 and lines.index(warm[0]) > lines.index(compiled[0])
     assert re.fullmatch(r"warmup: [\d,]+ random env steps in [\d.]+ s, in the training chunk's program; training "

@@ -280,3 +280,58 @@ def test_chunk_runs_the_warm_up_as_warmup_does_then_trains_as_train_chunk(warmup
 def test_interleaved_updates_keep_a_warm_up_program_of_their_own():
     tr = make_trainer(envs.make("PointReach"), point_config(update_every=5, updates_per_rollout=16))
     assert tr.chunk is None and tr.warmup is not None
+
+
+# ---- the target check in the training chunk's rows ---------------------------------------------------------------
+def test_chunk_runs_the_target_check_in_rows_that_leave_training_as_it_was():
+    cfg = point_config(warmup_rollouts=2, pro_rollouts=3, adv_rollouts=1)
+    env = envs.make("PointReach")
+    plain, checked = make_trainer(env, cfg), make_trainer(env, cfg, check_episodes=8)
+    # 3 conditions x 8 episodes in rows of 16 envs: 2 check rows, one more iteration of the plan's 4 rows
+    assert checked.check.names == ("undisturbed", "noise", "adversary")
+    assert (checked.check.rows, checked.check.iterations) == (2, 1) and plain.check is None
+    ts0 = jax.jit(plain.init)(jax.random.key(0))
+    run_plain, run_checked = jax.jit(plain.chunk), jax.jit(checked.chunk)
+    warmed, _ = run_plain(ts0, jnp.int32(2))
+    warmed_c = run_checked(ts0, jnp.int32(2))[0]  # a warm-up call runs no check and counts no iteration
+    assert int(warmed_c.iteration) == 0 and int(warmed_c.env_steps) == int(warmed.env_steps)
+    _close(warmed_c, warmed)
+    trained, m = run_plain(warmed, jnp.int32(0))
+    trained_c, m_c, rates = run_checked(warmed, jnp.int32(0))
+    # the check rows store nothing, update nothing, count nothing and leave the run's key as it was
+    assert int(trained_c.iteration) == cfg.iterations_per_chunk
+    assert int(trained_c.env_steps) == int(trained.env_steps) and int(trained_c.pro_env_steps) == int(trained.pro_env_steps)
+    assert leaves_equal(jax.random.key_data(trained_c.key), jax.random.key_data(trained.key))
+    _close(trained_c, trained)
+    assert jax.tree.structure(m_c) == jax.tree.structure(m)
+    _close(m_c, m)
+    assert set(rates) == set(checked.check.names)
+    for v in rates.values():  # each a share of 8 episodes
+        assert 0 <= float(v) <= 1 and float(v) * 8 == pytest.approx(round(float(v) * 8), abs=1e-5)
+
+
+def test_check_rows_only_where_the_chunk_can_run_them_cheaply():
+    env = envs.make("PointReach")
+    assert make_trainer(env, point_config(), check_episodes=0).check is None
+    assert make_trainer(env, point_config(num_envs=128), check_episodes=16).check is None  # 128 envs for 48 episodes
+    assert make_trainer(env, point_config(update_every=5, updates_per_rollout=16), check_episodes=16).check is None
+    sac = make_trainer(env, point_config(algo="sac", num_envs=8), check_episodes=16).check
+    # SAC's plan is one row an iteration (no adversary phase): the 4 check rows take 4 more iterations
+    assert sac.names == ("undisturbed", "noise") and (sac.rows, sac.iterations) == (4, 4)
+    layout = [np.asarray(x).tolist() for x in sac.layout(8, jnp.int32(3))]  # slots 24..31: noise, episodes 8..15
+    assert layout == [[1] * 8, list(range(8, 16)), [True] * 8]
+
+
+@pytest.mark.slow
+def test_chunk_check_replays_the_target_checks_episodes_where_num_envs_is_its_episodes(learned):
+    for algo in ("adv-sac", "sac"):
+        cfg, ts, env = learned[algo]
+        cfg = dataclasses.replace(cfg, target_alpha=1.0, iterations_per_chunk=1)
+        tr = make_trainer(env, cfg, check_episodes=cfg.num_envs)
+        out, _, rates = jax.jit(tr.chunk)(ts, jnp.int32(0))
+        want = jax.device_get(make_target_check(env, cfg, episodes=cfg.num_envs)(
+            out.pro.actor_params, out.adv.actor_params, out.obs_stats))
+        assert set(rates) == set(want)
+        assert any(0 < want[k] < 1 for k in want), want  # some condition with episodes either way to match
+        for k in want:  # the same episodes (a success may flip where the programs' float rounding differs)
+            assert float(rates[k]) == pytest.approx(float(want[k]), abs=1.01 / cfg.num_envs), (algo, k, rates, want)
