@@ -192,10 +192,10 @@ class ChunkProgram:
                              lambda seconds: {"seconds": seconds, "in_chunk": True})
 
     def __call__(self, ts):
-        out = self.program(ts, self.none_left)
-        if len(out) == 3:  # the chunk ran the target check too (Trainer.check)
-            self.rates = out[2]
-        return out[:2]
+        if not self.checks:
+            return self.program(ts, self.none_left)
+        ts, metrics, self.rates = self.program(ts, self.none_left)  # the chunk ran the target check too
+        return ts, metrics
 
 
 # ---- the chunk loop ---------------------------------------------------------------------------------------------
@@ -338,7 +338,7 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
         jobs = [(jax.jit(shared_chunk, donate_argnums=0), (compiled_for, jax.numpy.int32(0)))]
     else:
         jobs = [(jax.jit(train_chunk, donate_argnums=0), (compiled_for,))]
-    in_chunk = shared_chunk is not None and trainer.check is not None  # the check runs in the chunk's program
+    in_chunk = trainer.check is not None  # the check runs in the chunk's program (Trainer.chunk)
     if opts.target_episodes:
         watch = TargetWatch(env, cfg, opts.target_episodes, len(members) if members else 1, bool(members),
                             clock_start, None if opts.quiet else log)

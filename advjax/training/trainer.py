@@ -431,19 +431,21 @@ def rollout_and_learn(p: Parts, ts: TrainState, row: Row, special: Special | Non
         warm_key, k_warm = jax.random.split(ts.key)
         ts = ts.replace(key=jnp.where(check, ts.key, jnp.where(warm, warm_key, key)))
         (pro, dist), (w_pro, w_dist) = training_players(p, ts), warmup_players(p)
-        alpha, roll_key, reset_keys = ts.alpha, jnp.where(warm, k_warm, k_roll), None
+        alpha, roll_key = ts.alpha, jnp.where(warm, k_warm, k_roll)
         if p.check is not None:
             cond, episode, used = p.check.layout(cfg.num_envs, special.check_row)
             pro = p.agents.protagonist(ts.pro.actor_params, ts.obs_stats, deterministic=check)
             dist = players.choose(check, check_players(p, ts, cond), dist)
             alpha = jnp.where(check, jnp.asarray(p.check.alphas)[cond][:, None], alpha)
             roll_key = jnp.where(check, jax.random.key(CHECK_KEY), roll_key)
-            # each check env resets as its episode does in the check's own program (make_target_check)
-            reset_keys = lambda k: jnp.where(check, jax.random.split(k, p.check.episodes)[episode],  # noqa: E731
-                                             jax.random.split(k, cfg.num_envs))
-        # acting.rollout's reset and steps, with the check's reset keys where it has them
+        # acting.rollout's reset and steps; each check env resets as its episode does in the check's own program
+        # (make_target_check)
         k_reset, k_steps = jax.random.split(roll_key)
-        states = p.acting.reset(k_reset, keys=None if reset_keys is None else reset_keys(k_reset))
+        reset_keys = None
+        if p.check is not None:
+            reset_keys = jnp.where(check, jax.random.split(k_reset, p.check.episodes)[episode],
+                                   jax.random.split(k_reset, cfg.num_envs))
+        states = p.acting.reset(k_reset, keys=reset_keys)
         r = p.acting.steps(states, jax.random.split(k_steps, p.env.episode_length), players.choose(warm, w_pro, pro),
                            players.choose(warm, w_dist, dist), alpha).rollout
         if p.check is not None:
@@ -612,10 +614,10 @@ def make_trainer(env, cfg: TrainConfig, mesh=None, plan: Plan | None = None, che
     split = lambda tree: sharding.constrain_batch(tree, mesh)  # noqa: E731
     acting = make_acting(env, cfg.disturbance_mode, cfg.num_envs, split)
     agents = players.make_agents(env, Lineup.of(cfg), pro.act, adv.act)
-    shared = not cfg.update_every and plan.rollouts  # the warm-up (and the check) can run in the chunk
     p = Parts(env=env, cfg=cfg, pro=pro, adv=adv, acting=acting, agents=agents,
               replay=make_replay(env, cfg, size, split), mesh=mesh, plan=plan,
-              check=check_rows(cfg, plan, check_episodes) if shared else None)
+              check=check_rows(cfg, plan, check_episodes))  # None where the chunk cannot run it
     return Trainer(init=functools.partial(init, p), warmup=functools.partial(warmup, p),
                    train_chunk=functools.partial(train_chunk, p), acting=acting, agents=agents, pro=pro, adv=adv,
-                   chunk=functools.partial(chunk, p) if shared else None, check=p.check)
+                   chunk=None if cfg.update_every or not plan.rollouts else functools.partial(chunk, p),
+                   check=p.check)
