@@ -49,7 +49,9 @@ try:  # Ctrl-C while the libraries load (seconds): one line and status 130, as l
     from envs import robel
     from envs.dclaw import PROFILES as DCLAW_PROFILES
     interrupts.raise_pending()  # one lost in a callback while the libraries loaded
-except KeyboardInterrupt:
+except BaseException as error:  # an import's ImportError around the Ctrl-C too (advjax.run.interrupts)
+    if not interrupts.caused_by_interrupt(error):
+        raise
     print("interrupted before the run started; nothing was written", file=sys.stderr)
     raise SystemExit(130) from None
 

@@ -4,6 +4,9 @@ install it before JAX loads.
 One that lands in a garbage-collector callback (JAX registers one while it loads) would be printed as
 "Exception ignored" and otherwise lost, and the command would go on: the handler records it and returns there,
 and `raise_pending` raises it at the tools' next check (after the imports, the set-up and every chunk).
+
+A Ctrl-C that lands while a compiled extension initialises (MuJoCo's `_specs`, for one) comes back as that
+import's ImportError, raised from the KeyboardInterrupt: `caused_by_interrupt` tells such an error from a real one.
 """
 
 import signal
@@ -32,3 +35,15 @@ def raise_pending() -> None:
     if PENDING:
         PENDING.clear()
         raise KeyboardInterrupt
+
+
+def caused_by_interrupt(error: BaseException) -> bool:
+    """Whether `error` is a KeyboardInterrupt, or was raised from or while handling one (an extension module's
+    "initialization failed" around a Ctrl-C)."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, KeyboardInterrupt):
+            return True
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return False

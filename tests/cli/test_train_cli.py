@@ -734,6 +734,50 @@ def test_ctrl_c_while_the_libraries_load_is_one_line_and_status_130(tmp_path, sc
     assert not os.path.exists(tmp_path / "out")
 
 
+# An import that fails because a Ctrl-C landed while its extension initialised (MuJoCo's `_specs` says
+# "initialization failed", raised from the KeyboardInterrupt); a plain import failure is not one.
+WRAPPED_INTERRUPT = ("import importlib.abc, runpy, sys\n"
+                     "class Finder(importlib.abc.MetaPathFinder):\n"
+                     "    def find_spec(self, name, path, target=None):\n"
+                     "        if name == 'envs':\n"
+                     "            {raise_it}\n"
+                     "sys.meta_path.insert(0, Finder())\n"
+                     "runpy.run_path({script!r}, run_name='__main__')\n")
+
+
+@pytest.mark.parametrize("script", ["train.py", "evaluate.py"])
+def test_an_import_error_raised_from_a_ctrl_c_is_the_interrupt_line_and_a_real_one_its_traceback(tmp_path, script):
+    import subprocess
+    import sys
+
+    from advjax.run import interrupts
+
+    wrapped = "raise ImportError('initialization failed') from KeyboardInterrupt()"
+    real = "raise ImportError('initialization failed')"
+    runs = {}
+    for name, raise_it in (("wrapped", wrapped), ("real", real)):
+        code = WRAPPED_INTERRUPT.format(raise_it=raise_it, script=os.path.join(ROOT, script))
+        runs[name] = subprocess.run([sys.executable, "-c", code, "--out", str(tmp_path / "out")], cwd=ROOT,
+                                    capture_output=True, text=True, timeout=300)
+    assert runs["wrapped"].returncode == 130, runs["wrapped"].stderr[-2000:]
+    assert runs["wrapped"].stderr.strip().splitlines() == ["interrupted before the run started; nothing was written"]
+    assert runs["real"].returncode == 1 and "Traceback" in runs["real"].stderr
+    assert runs["real"].stderr.strip().splitlines()[-1] == "ImportError: initialization failed"
+    assert not os.path.exists(tmp_path / "out")
+
+    try:  # the chain is followed through __context__ as well, and a loop in it ends
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise SystemError("in a handler")
+    except SystemError as error:
+        assert interrupts.caused_by_interrupt(error)
+    looped = ValueError("a")
+    looped.__context__ = ValueError("b")
+    looped.__context__.__context__ = looped
+    assert not interrupts.caused_by_interrupt(looped)
+
+
 def test_dclaws_cpu_preset_steps_half_the_substeps_and_runs_to_the_target_for_up_to_64_iterations():
     from envs.dclaw import PROFILES
 
