@@ -362,8 +362,9 @@ class RunOptions:
     # eval_episodes or target_episodes if larger, times the members); Warp drops contacts past it.
     warp_contacts_per_env: int = 48
     eval_episodes: int = 0  # after training, evaluate with this many episodes per condition (0: skip)
-    # After every chunk, evaluate the protagonist with this many episodes per condition (one fixed key) and log
-    # the time to target (the chunk's last metrics row gets the check's fields); 0: no check.
+    # After every chunk, evaluate the protagonist with at least this many episodes per condition (one fixed key;
+    # where the chunk's rows run it, as many as they hold) and log the time to target (the chunk's last metrics
+    # row gets the check's fields); 0: no check.
     target_episodes: int = 16
     # End the run once the protagonist (every member of a population) reaches the target (--no-stop-at-target:
     # train every iteration); without the target check (--target-episodes 0) there is nothing to stop at.

@@ -288,7 +288,7 @@ def run_chunks(loop: _Loop, ts, chunk, ckpts, watch, clock_start: float):
         checked = watch(ts) if watch else [{}] * n_members
         loop.record(metrics, per_member, checked, secs, rate)
         if watch and not opts.quiet:
-            log(format_check_line(checked, opts.target_episodes, cfg.target_alpha))
+            log(format_check_line(checked, watch.episodes, cfg.target_alpha))
         ckpts.save(first(ts.iteration), ts)
         if loop.primary:
             export_all(run_dir, ts, cfg, loop.env, members)
@@ -352,7 +352,7 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
     program = ChunkProgram(compiling[0], clock_start, cfg.iterations_per_chunk * training.make_plan(cfg).rollouts,
                            checks=in_chunk)
     if in_chunk:
-        watch.in_chunk(program)
+        watch.in_chunk(program, trainer.check.episodes)
         compiles["check"] = {"in_chunk": True}
     if not opts.resume:
         ts = warm_up(env, cfg, opts, ts, primary, warmup, log, (physics_line, compiling_note), compiles,
@@ -387,6 +387,12 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
 
 
 # ---- after training -------------------------------------------------------------------------------------------
+def check_episodes(trainer, opts: RunOptions) -> int:
+    """The target check's episodes per condition: what its chunk rows hold where the chunk runs it
+    (trainer.check), else opts.target_episodes."""
+    return trainer.check.episodes if trainer.check is not None else opts.target_episodes
+
+
 def run(cfg: TrainConfig, opts: RunOptions, log=print) -> dict:
     """train(), then summary.json, the evaluation of opts.eval_episodes, and the final lines; returns the
     summary."""
@@ -395,7 +401,7 @@ def run(cfg: TrainConfig, opts: RunOptions, log=print) -> dict:
     previous = read_summary(opts.run_dir) if opts.resume else None
     ts, history, env, trainer, compiles = train(cfg, opts, log)
     summary = run_summary(history, members or [(cfg.alpha, cfg.seed)], first(ts.iteration),
-                          first(ts.env_steps), time.perf_counter() - t0, opts.target_episodes, previous)
+                          first(ts.env_steps), time.perf_counter() - t0, check_episodes(trainer, opts), previous)
     summary["compiles"] = compiles
     if jax.process_index() == 0:  # several hosts: process 0 writes, as for metrics
         replace_file(os.path.join(opts.run_dir, "summary.json"), json.dumps(summary, indent=1))  # whole, as exports

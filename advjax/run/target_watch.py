@@ -20,10 +20,10 @@ class TargetWatch:
         self.times = [None] * n_members
         self.compiles = {}  # the check's compile figures land here as "check" (train() passes its own dict)
 
-    def in_chunk(self, program) -> None:
+    def in_chunk(self, program, episodes: int) -> None:
         """Reads the rates from the training chunk's program (`program.rates` after each chunk, Trainer.check)
-        instead of running a program of its own."""
-        self.rates_from, self.compiled = program, None
+        instead of running a program of its own; its rows hold `episodes` per condition."""
+        self.rates_from, self.compiled, self.episodes = program, None, episodes
 
     def __call__(self, ts) -> list:
         """Each member's metrics-row fields: check/<condition> success rates and time_to_target_s (None

@@ -174,16 +174,19 @@ class CheckRows(NamedTuple):
 
 
 def check_rows(cfg: TrainConfig, plan: Plan, episodes: int) -> CheckRows | None:
-    """The check of `episodes` per condition as chunk rows, or None where the chunk cannot run it (interleaved
-    updates, a plan without rollouts) or its rows would step more than twice the envs it uses (num_envs much
-    larger than the check: its own program of 3 x episodes envs is cheaper there)."""
+    """The check of at least `episodes` per condition as chunk rows, or None where the chunk cannot run it
+    (interleaved updates, a plan without rollouts) or its rows would step more than twice the envs it uses
+    (num_envs much larger than the check: its own program of 3 x episodes envs is cheaper there). The rows'
+    envs step anyway, so the check takes as many episodes per condition as they hold (16 asked of 3 conditions
+    in 64 envs: 21 each): the same physics, a less lucky read."""
     if not episodes or cfg.update_every or not plan.rollouts:
         return None
     c = conditions(cfg)
     rows = -(-len(c.names) * episodes // cfg.num_envs)
     if rows * cfg.num_envs > 2 * len(c.names) * episodes:
         return None
-    return CheckRows(c.names, c.alphas, c.learned, episodes, rows, -(-rows // plan.rollouts))
+    filled = rows * cfg.num_envs // len(c.names)
+    return CheckRows(c.names, c.alphas, c.learned, filled, rows, -(-rows // plan.rollouts))
 
 
 def alternating_plan(cfg: TrainConfig) -> Plan:

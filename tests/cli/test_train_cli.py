@@ -180,7 +180,7 @@ def test_cli_update_path_flags_reach_both_agents_and_the_adversary_lr_preset():
 
 def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, tmp_path):
     d = str(tmp_path / "run")
-    args = ["--task", "PointReach", "--preset", "tiny", "--iterations", "2", "--num-envs", "8", "--out", d,
+    args = ["--task", "PointReach", "--preset", "tiny", "--iterations", "2", "--num-envs", "16", "--out", d,
             "--quiet", "--target-episodes", "8"]
     assert train_cli.main(args) == 0
     # The final lines: how far it got, the verdict of the last check (each condition against its bar, in
@@ -215,14 +215,16 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
     assert out[0] == (f"trained to iteration 2 ({summary['env_steps']:,} env steps) in {summary['seconds']:.1f} s; "
                       f"the run is in {d}")
     reached = summary["time_to_target_s"] is not None
-    assert out[1].startswith("target reached at" if reached else "target not reached; its last check (8 episodes")
+    # 8 episodes of 3 conditions take 2 of the chunk's rows of 16 envs, which hold 10 of each: the check reads 10
+    assert summary["check_episodes"] == 10
+    assert out[1].startswith("target reached at" if reached else "target not reached; its last check (10 episodes")
     pct = {k: f"{100 * only[k + '_success']:.0f}%" for k in ("noise", "undisturbed")}
     assert re.fullmatch(rf"  uniform noise at alpha 0\.8: +{pct['noise']} \(bar 95%: (reached|missed by \d+ points?)\)",
                         out[2]), out[2]
     assert re.fullmatch(rf"  undisturbed \(noise at alpha 0\.05\): +{pct['undisturbed']}", out[-3]), out[-3]
     assert out[-2] == f"evaluate: python evaluate.py {d} --episodes 100"
     assert out[-1] == f"continue: python train.py --resume {d} --iterations 4"
-    err = _error(capsys, ["--resume", d, "--num-envs", "16"], 2)
+    err = _error(capsys, ["--resume", d, "--num-envs", "32"], 2)
     assert "num_envs" in err
     # The agents' update-path flags are part of the config: asking for another on resume is refused.
     assert "protagonist" in _error(capsys, ["--resume", d, "--compute-dtype", "bfloat16"], 2)

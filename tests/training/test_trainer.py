@@ -287,9 +287,11 @@ def test_chunk_runs_the_target_check_in_rows_that_leave_training_as_it_was():
     cfg = point_config(warmup_rollouts=2, pro_rollouts=3, adv_rollouts=1)
     env = envs.make("PointReach")
     plain, checked = make_trainer(env, cfg), make_trainer(env, cfg, check_episodes=8)
-    # 3 conditions x 8 episodes in rows of 16 envs: 2 check rows, one more iteration of the plan's 4 rows
+    # 3 conditions x 8 episodes in rows of 16 envs: 2 check rows (which hold 10 episodes of each), one more
+    # iteration of the plan's 4 rows
     assert checked.check.names == ("undisturbed", "noise", "adversary")
-    assert (checked.check.rows, checked.check.iterations) == (2, 1) and plain.check is None
+    assert (checked.check.rows, checked.check.iterations, checked.check.episodes) == (2, 1, 10)
+    assert plain.check is None
     ts0 = jax.jit(plain.init)(jax.random.key(0))
     run_plain, run_checked = jax.jit(plain.chunk), jax.jit(checked.chunk)
     warmed, _ = run_plain(ts0, jnp.int32(2))
@@ -306,8 +308,8 @@ def test_chunk_runs_the_target_check_in_rows_that_leave_training_as_it_was():
     assert jax.tree.structure(m_c) == jax.tree.structure(m)
     _close(m_c, m)
     assert set(rates) == set(checked.check.names)
-    for v in rates.values():  # each a share of 8 episodes
-        assert 0 <= float(v) <= 1 and float(v) * 8 == pytest.approx(round(float(v) * 8), abs=1e-5)
+    for v in rates.values():  # each a share of 10 episodes
+        assert 0 <= float(v) <= 1 and float(v) * 10 == pytest.approx(round(float(v) * 10), abs=1e-5)
 
 
 def test_check_rows_only_where_the_chunk_can_run_them_cheaply():
@@ -320,6 +322,12 @@ def test_check_rows_only_where_the_chunk_can_run_them_cheaply():
     assert sac.names == ("undisturbed", "noise") and (sac.rows, sac.iterations) == (4, 4)
     layout = [np.asarray(x).tolist() for x in sac.layout(8, jnp.int32(3))]  # slots 24..31: noise, episodes 8..15
     assert layout == [[1] * 8, list(range(8, 16)), [True] * 8]
+    # 16 episodes of 3 conditions in one row of 64 envs: the row holds 21 of each (the 64th env idles)
+    full = make_trainer(env, point_config(num_envs=64), check_episodes=16).check
+    assert (full.episodes, full.rows) == (21, 1)
+    cond, episode, used = [np.asarray(x) for x in full.layout(64, jnp.int32(0))]
+    assert used.sum() == 63 and not used[63] and cond[:63].tolist() == [0] * 21 + [1] * 21 + [2] * 21
+    assert episode[:63].tolist() == list(range(21)) * 3
 
 
 @pytest.mark.slow
