@@ -39,6 +39,7 @@ try:  # Ctrl-C while the libraries load (seconds): one line and status 130, as l
     from advjax.run import cpu_pool
     from advjax.evaluation import report_format
     from advjax.evaluation import reports
+    from advjax.evaluation.reports import TWO_ARM_ALPHA
     from advjax.io import runs
     from advjax.run.cli import UsageError
     from advjax.run.compile_cache import NO_CACHE_HELP
@@ -80,6 +81,8 @@ class EvalOptions:
     mismatch: bool = False
     mismatch_source: str = Source.ZERO  # disturbance during the mismatch grid
     mismatch_alpha: float = 0.0  # its amplitude
+    # DoubleArmPick: the second robot's amplitude in Fig. 6 (the paper's test scripts': 0.2; 1: full amplitude)
+    two_arm_alpha: float = TWO_ARM_ALPHA
     # write the Table I results as JSON here (a .md table, sweep.json, valve_angle.json and PNG figures beside
     # it; two_arm.json and fig6_two_arm.png for DoubleArmPick policies); none: beside the first run
     # (RUN/table1.json, or <policy>.table1.json beside an export)
@@ -88,7 +91,7 @@ class EvalOptions:
     # to DIR: <algo>_<run>_<source>_a<alpha>_ep<i>.<format>
     video: str | None = None
     video_episodes: int = 2  # episodes per video condition
-    video_alpha: float | None = None  # amplitude of the videos' disturbances (none: 0.8; 1.0 for DoubleArmPick)
+    video_alpha: float | None = None  # amplitude of the videos' disturbances (none: 0.8; DoubleArmPick's 0.2)
     video_format: str = "gif"  # gif (Pillow) or mp4 (needs ffmpeg on PATH)
     video_size: tuple[int, int] = (320, 240)  # video frame WIDTHxHEIGHT
     # DClawTurnFixed: also run each protagonist export in plain MuJoCo C next to MJX per source and alpha (a
@@ -111,6 +114,7 @@ class EvalOptions:
 TEXT_FLAGS = ("alphas", "sources", "video_size", "exploit_alphas")
 FLAG_TYPES = {name: str for name in TEXT_FLAGS + ("adversary_from", "out", "video")}
 METAVARS = {"adversary_from": "RUN", "alphas": "A,A,...", "sources": "S,S,...", "valve_alpha": "ALPHA",
+            "two_arm_alpha": "ALPHA",
             "mismatch_source": "SOURCE", "out": "PATH", "video": "DIR", "video_format": "FORMAT",
             "video_size": "WxH", "sim2sim_physics": "PROFILE", "exploit_alphas": "A,A,..."}
 EXPLOIT_FLAGS = {"num_envs": "exploit-envs", "updates_per_rollout": "exploit-updates", "batch_size": "exploit-batch"}
@@ -210,6 +214,7 @@ def _figure_options(opts: EvalOptions, given: dict, args) -> dict:
     if opts.mismatch and opts.mismatch_source not in SOURCES:
         raise UsageError(f"unknown condition {opts.mismatch_source!r} for --mismatch-source")
     cli.check_amplitudes([opts.mismatch_alpha], "--mismatch-alpha")
+    cli.check_amplitudes([opts.two_arm_alpha], "--two-arm-alpha")
     if opts.valve_alpha is not None:
         cli.check_amplitudes([opts.valve_alpha], "--valve-alpha")
     return {}
@@ -443,7 +448,7 @@ def evaluate_pairing(opts: EvalOptions, p: reports.Pairing, compiled: reports.Co
     if opts.valve_alpha is not None:
         done.valves.append(reports.valve_curves(ev, p, opts.valve_alpha, seed))
     if p.pro.task == reports.TWO_ARM_TASK:
-        done.two_arms.append(reports.two_arm(res, ev, p, seed))
+        done.two_arms.append(reports.two_arm(res, ev, p, seed, opts.two_arm_alpha))
     if opts.sim2sim and p.pro.task != reports.SIM2SIM_TASK:
         print(f"note: sim-to-sim covers {reports.SIM2SIM_TASK} only; {p.pro.source} is {p.pro.task}",
               file=sys.stderr)

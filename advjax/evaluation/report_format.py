@@ -12,7 +12,7 @@ from advjax.evaluation.stats import aggregate_seeds, aggregate_valve_angles
 from advjax.evaluation.tables import cell_format, format_seed_table, format_table
 from advjax.evaluation.exploit import format_exploit_seed_table, format_exploit_table
 from advjax.files import replace_file
-from advjax.evaluation.reports import TWO_ARM_ALPHA, TWO_ARM_NAMES, TWO_ARM_TASK
+from advjax.evaluation.reports import TWO_ARM_NAMES, TWO_ARM_TASK
 from advjax.io.runs import short_name
 from advjax.types import Algo, Mode, Source
 
@@ -97,7 +97,8 @@ def format_sim2sim_entry(entry: dict, metric: str = "success_once") -> str:
 def format_two_arm(entries: list) -> str:
     """A Markdown table: one row per policy, one column per condition (success_once, success_final)."""
     conds = [s for s in TWO_ARM_NAMES if any(s in e for e in entries)]
-    lines = [f"| DoubleArmPick at alpha {TWO_ARM_ALPHA:g}, success once / final | "
+    alphas = "/".join(f"{a:g}" for a in sorted({e["alpha"] for e in entries}))
+    lines = [f"| DoubleArmPick, second robot at alpha {alphas}, success once / final | "
              + " | ".join(TWO_ARM_NAMES[s] for s in conds) + " |", "|---|" + "---|" * len(conds)]
     for e in entries:
         cells = [f"{100 * e[s]['success_once']:.0f}% / {100 * e[s]['success_final']:.0f}%" if s in e else "-"

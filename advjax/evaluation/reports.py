@@ -28,7 +28,11 @@ from advjax.io.runs import Policy, attack_config, export_path, lineup, make_env,
 from advjax.types import ObsStats, Source
 
 TWO_ARM_TASK = "DoubleArmPick"  # Fig. 6: the second robot as trained adversary, random robot, locked robot
-TWO_ARM_ALPHA = 1.0
+# Fig. 6's amplitude of the second robot's action: the paper's test scripts scale it by 0.2 (their
+# `test_ad_factor`: the random robot moves by 0.2 U(-1, 1) a step, the adversary by 0.2 of its mean action);
+# at 1, a random robot drives the other robot's features far outside what a policy trained against a locked
+# robot saw (benchmarks/RESULTS.md).
+TWO_ARM_ALPHA = 0.2
 TWO_ARM_NAMES = dict(TWO_ARM_CONDITIONS)  # source -> condition name, in Fig. 6's order
 SIM2SIM_TASK = "DClawTurnFixed"
 SIM2SIM_METRICS = ("success_once", "success_final", "mean_return")  # per engine, source and alpha
@@ -157,19 +161,19 @@ def mismatch(p: Pairing, episodes: int, alpha: float, source: str, seed: int) ->
                                         seed=seed)}
 
 
-def two_arm(res: dict, ev, p: Pairing, seed: int) -> dict:
-    """Fig. 6 of a DoubleArmPick pairing: each source at alpha 1, from its Table I `res` where that has alpha
-    1, else evaluated at alpha 1 alone."""
-    return two_arm_entry(res, lambda: _evaluate(ev, p, [TWO_ARM_ALPHA], p.sources, seed))
+def two_arm(res: dict, ev, p: Pairing, seed: int, alpha: float = TWO_ARM_ALPHA) -> dict:
+    """Fig. 6 of a DoubleArmPick pairing: each source at `alpha`, from its Table I `res` where that has
+    `alpha`, else evaluated at `alpha` alone."""
+    return two_arm_entry(res, lambda: _evaluate(ev, p, [alpha], p.sources, seed), alpha)
 
 
-def two_arm_entry(res: dict, at_one) -> dict:
-    """Fig. 6's numbers of one DoubleArmPick policy: each source at alpha 1 (from the table when it has
-    alpha 1, else from `at_one()`, an evaluation at alpha 1 alone)."""
-    src = res if TWO_ARM_ALPHA in res["alphas"] else at_one()
-    i = src["alphas"].index(TWO_ARM_ALPHA)
-    out = {k: res[k] for k in ("run", "task", "algo", "adversary_from", "env_steps")}
-    out.update(alpha=TWO_ARM_ALPHA, episodes=0)
+def two_arm_entry(res: dict, at_alpha, alpha: float = TWO_ARM_ALPHA) -> dict:
+    """Fig. 6's numbers of one DoubleArmPick policy: each source at `alpha` (from the table when it has
+    `alpha`, else from `at_alpha()`, an evaluation at `alpha` alone)."""
+    src = res if alpha in res["alphas"] else at_alpha()
+    i = src["alphas"].index(alpha)
+    out = {k: res[k] for k in ("run", "task", "algo", "adversary_from", "env_steps", "seed") if k in res}
+    out.update(alpha=float(alpha), episodes=0)
     for source in TWO_ARM_NAMES:
         if source in src:
             out[source] = {k: (v[i] if isinstance(v, list) else v) for k, v in src[source].items()}

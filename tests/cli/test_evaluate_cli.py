@@ -194,17 +194,18 @@ def test_two_arm_figure_and_json_hold_the_three_conditions(tmp_path, capsys):
                   "external", 5)
     adv = _export(tmp_path / "policy_adversary.npz", "DoubleArmPick", 36, 4, "adv-sac", "adversary", "external", 6)
     out = str(tmp_path / "res" / "table.json")
-    assert evaluate.main([pro, "--adversary-from", adv, "--alphas", "1.0", "--episodes", "2", "--sim2sim",
+    assert evaluate.main([pro, "--adversary-from", adv, "--alphas", "0.2", "--episodes", "2", "--sim2sim",
                           "--out", out]) == 0
     assert "sim-to-sim covers DClawTurnFixed only" in capsys.readouterr().err
     (entry,) = json.load(open(tmp_path / "res" / "two_arm.json"))
-    assert entry["algo"] == "adv-sac" and entry["alpha"] == 1.0 and entry["episodes"] == 2
+    assert entry["algo"] == "adv-sac" and entry["alpha"] == 0.2 and entry["episodes"] == 2  # the paper's amplitude
     for source in ("adversary", "random", "zero"):
         assert 0 <= entry[source]["success_once"] <= 1 and entry[source]["episodes"] == 2
     with open(tmp_path / "res" / "fig6_two_arm.png", "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
     md = open(tmp_path / "res" / "table.md").read()
-    for name in ("| trained adversary |", "| random robot |", "| locked robot |", "Two-arm pick (Fig. 6)"):
+    for name in ("| trained adversary |", "| random robot |", "| locked robot |", "Two-arm pick (Fig. 6)",
+                 "second robot at alpha 0.2,"):
         assert name in md
     assert "sim2sim" not in json.load(open(out))[0]
 
@@ -216,6 +217,7 @@ def test_bad_video_and_sim2sim_flags_one_line_errors(tmp_path, capsys):
     assert "unknown --video-format 'avi'" in _error(capsys, [run, "--video-format", "avi"])
     assert "not a physics profile" in _error(capsys, [run, "--sim2sim-physics", "turbo"])
     assert "--video-size" in _error(capsys, [run, "--video-size", "big"])
+    assert "--two-arm-alpha" in _error(capsys, [run, "--two-arm-alpha", "-0.5"])
 
 
 # ---- the command line: options parsed once, defaults from EvalOptions ------------------------------------------

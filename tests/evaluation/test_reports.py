@@ -125,17 +125,21 @@ def test_table_sweep_and_valve_reports_evaluate_their_sources_and_amplitudes():
     assert calls == [("zero", [0.0], "pro")]
 
 
-def test_two_arm_entry_takes_alpha_one_from_the_table_or_evaluates_it():
+def test_two_arm_entry_takes_its_alpha_from_the_table_or_evaluates_it():
     calls = []
     p = _pairing(dataclasses.replace(_policy("runs/a"), actor_params="adv"), task="DoubleArmPick")
     with_one = reports.table(_fake_evaluator(calls), p, [0.0, 1.0], seed=0)
     calls.clear()
-    entry = reports.two_arm(with_one, _fake_evaluator(calls), p, seed=0)
+    entry = reports.two_arm(with_one, _fake_evaluator(calls), p, seed=0, alpha=1.0)
     assert calls == []  # alpha 1 is in the table
     assert entry["alpha"] == 1.0 and entry["episodes"] == 4 and entry["random"]["return"] == 1.0
     assert list(entry)[:5] == ["run", "task", "algo", "adversary_from", "env_steps"]
+    # By default Fig. 6 is at the paper's test amplitude, 0.2, which this table lacks: evaluated alone.
+    entry = reports.two_arm(with_one, _fake_evaluator(calls), p, seed=0)
+    assert reports.TWO_ARM_ALPHA == 0.2 and [c[1] for c in calls] == [[0.2]] * 3 and entry["alpha"] == 0.2
+    calls.clear()
     without = reports.table(_fake_evaluator([]), p, [0.5], seed=0)
-    entry = reports.two_arm(without, _fake_evaluator(calls), p, seed=0)
+    entry = reports.two_arm(without, _fake_evaluator(calls), p, seed=0, alpha=1.0)
     assert [c[1] for c in calls] == [[1.0]] * 3 and entry["adversary"]["success_once"] == 0.0
 
 
