@@ -105,6 +105,10 @@ def load_task_model(task: str, xml_path: str, profile: PhysicsProfile, control_d
         raise ValueError(f"{task}: a physics profile must keep the control period of {control_dt:g} s, "
                          f"got {profile.timestep:g} s x {profile.n_substeps}")
     spec = mujoco.MjSpec.from_file(xml_path)
+    # Bodies without joints merge into their parents: the same dynamics (they never move), a shallower tree, and
+    # so fewer of the per-tree-level kernels of MJX's Warp backend (D'Claw: 130 to 121 a substep,
+    # benchmarks/kernel_count.py).
+    spec.compiler.fusestatic = True
     for name in ("max_geom_pairs", "max_contact_points"):  # MJX reads these custom numerics by name
         if getattr(profile, name) > -1:
             numeric = spec.add_numeric()

@@ -200,6 +200,34 @@ def test_params_reach_the_model(fast):
     assert float(overridden.default_params().valve_damping) == pytest.approx(0.01)
 
 
+def test_static_bodies_are_fused_into_their_parents_without_changing_the_motion():
+    import mujoco
+
+    from envs.core import apply_profile
+    from envs.dclaw import PROFILES, XML_PATH
+
+    for task in ("DClawTurnFixed", "DoubleArmPick"):
+        fused = envs.make(task).mj_model
+        moving = [b for b in range(1, fused.nbody) if fused.body_jntnum[b] or fused.body_mocapid[b] >= 0]
+        assert moving == list(range(1, fused.nbody)), task  # every body but the world moves
+    spec = mujoco.MjSpec.from_file(XML_PATH)  # the MJCF as written: the claw's mount, base and finger bases
+    plain = apply_profile(spec.compile(), PROFILES["fast"])
+    fused = envs.make("DClawTurnFixed").mj_model
+    assert plain.nbody == fused.nbody + 5 and (plain.ngeom, plain.npair, plain.nv) == (fused.ngeom, fused.npair, fused.nv)
+    rng = np.random.default_rng(0)
+    ctrls = rng.uniform(plain.actuator_ctrlrange[:, 0], plain.actuator_ctrlrange[:, 1], (20, plain.nu))
+    finals = []
+    for m in (plain, fused):
+        d = mujoco.MjData(m)
+        for ctrl in ctrls:  # 2 s of random targets, the fingers striking the valve
+            d.ctrl[:] = ctrl
+            for _ in range(20):
+                mujoco.mj_step(m, d)
+        finals.append((d.qpos.copy(), d.ncon))
+    assert finals[0][1] == finals[1][1] and np.allclose(finals[0][0], finals[1][0], atol=1e-6)
+    assert np.abs(finals[0][0] - plain.qpos0).max() > 0.1  # it moved
+
+
 def test_a_physics_profile_object_is_used_as_given():
     import dataclasses
 
