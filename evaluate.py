@@ -334,11 +334,15 @@ def fmt_seconds(s: float) -> str:
 # calls that run at once (advjax.run.cpu_pool). --exploit and --mismatch batch many more envs per call: with them
 # (or ADVJAX_CPU_POOL=one) the pool is the one-thread one and the cells run one at a time.
 CELL_THREADS_MAX_EPISODES = 256
+# DoubleArmPick's 22-dof Hessians split the batched Cholesky from far smaller batches: two 64-episode cells at
+# once hung on 2 cores (jaxlib 0.10.2, results/double_arm_cpu_eval/README.md), 32 ran.
+TASK_CELL_THREADS_MAX_EPISODES = {"DoubleArmPick": 32}
 
 
 def cell_threads(args: argparse.Namespace) -> bool:
     """Whether this evaluation keeps XLA's default CPU pool and runs its cells on a host thread per CPU (only
-    Table I-like cells of at most CELL_THREADS_MAX_EPISODES episodes, and not with ADVJAX_CPU_POOL=one)."""
+    Table I-like cells of at most CELL_THREADS_MAX_EPISODES episodes, fewer for the tasks of
+    TASK_CELL_THREADS_MAX_EPISODES among the policies', and not with ADVJAX_CPU_POOL=one)."""
     if os.environ.get(cpu_pool.ENV_VAR, "").strip().lower() == "one":
         return False
 
@@ -346,9 +350,11 @@ def cell_threads(args: argparse.Namespace) -> bool:
         value = getattr(args, name, None)
         return getattr(EvalOptions(), name) if value is None else value
 
-    video = given("video") is not None and given("video_episodes") > CELL_THREADS_MAX_EPISODES
-    return (not (given("exploit") or given("mismatch") or video)
-            and given("episodes") <= CELL_THREADS_MAX_EPISODES)
+    paths = list(given("runs") or ()) + ([given("adversary_from")] if given("adversary_from") else [])
+    most = min([CELL_THREADS_MAX_EPISODES] + [TASK_CELL_THREADS_MAX_EPISODES.get(runs.task_of(p), CELL_THREADS_MAX_EPISODES)
+                                              for p in paths])
+    video = given("video") is not None and given("video_episodes") > most
+    return not (given("exploit") or given("mismatch") or video) and given("episodes") <= most
 
 
 def cell_workers(threads: bool) -> int:

@@ -5,6 +5,7 @@ TrainConfig and observation statistics that evaluate a protagonist against an ad
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 
 import jax
@@ -46,6 +47,19 @@ class Policy:
 def make_env(task: str, physics: str):
     """The env of `task` under the physics profile `physics` (where the task has profiles)."""
     return envs.make_run_env(task, physics)
+
+
+def task_of(path: str) -> str | None:
+    """The task of a run directory (its config.json) or of an export (its header), read without JAX; None
+    where neither can be read (load() then says what is wrong)."""
+    try:
+        if path.endswith(".npz"):
+            return load_policy(path).meta.get("task")
+        with open(os.path.join(path, "config.json")) as f:
+            saved = json.load(f)
+        return saved.get("config", saved).get("task")
+    except (OSError, ValueError, DataError, AttributeError):
+        return None
 
 
 def load(path: str) -> Policy:

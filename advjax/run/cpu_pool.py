@@ -1,6 +1,7 @@
 """XLA's CPU thread pool for the command-line tools (train.py, evaluate.py): one thread where JAX runs on the CPU.
 
-(evaluate.py keeps the default pool where its work is Table I-like cells of at most 256 episodes each, which it
+(evaluate.py keeps the default pool where its work is Table I-like cells of at most 256 episodes each (32 for
+DoubleArmPick, whose larger Hessians split the kernel's batch sooner), which it
 runs one per CPU on host threads, far below the hang's 1,024 factorisations per call; `--exploit`, `--mismatch`,
 larger cells or ADVJAX_CPU_POOL=one give it this module's one-thread pool, as train.py always has.)
 

@@ -116,3 +116,20 @@ def test_cells_run_on_every_cpu_only_where_no_report_batches_many_envs(monkeypat
         assert not evaluate.cell_threads(parse(*argv)), argv
     monkeypatch.setenv("ADVJAX_CPU_POOL", "one")
     assert not evaluate.cell_threads(parse())
+
+
+def test_double_arm_cells_keep_few_episodes_on_every_cpu(monkeypatch, tmp_path):
+    from tests.cli.test_evaluate_cli import _export
+
+    monkeypatch.delenv("ADVJAX_CPU_POOL", raising=False)
+    pick = _export(tmp_path / "pick.npz", "DoubleArmPick", 36, 4, "sac", "protagonist", "external", 1)
+    claw = _export(tmp_path / "claw.npz", "DClawTurnFixed", 21, 9, "sac", "protagonist", "internal", 2)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text('{"config": {"task": "DoubleArmPick"}, "options": {}}')
+    parse = lambda *argv: evaluate.build_parser().parse_args(list(argv))  # noqa: E731
+    assert evaluate.cell_threads(parse(claw, "--episodes", "100"))
+    for paths in ([pick], [str(run)], [claw, pick], [claw, "--adversary-from", pick]):
+        assert evaluate.cell_threads(parse(*paths, "--episodes", "32")), paths
+        assert not evaluate.cell_threads(parse(*paths, "--episodes", "100")), paths  # two such cells at once hang
+    assert evaluate.cell_threads(parse(str(tmp_path / "missing"), "--episodes", "100"))  # load() reports it later
