@@ -2,16 +2,17 @@
 
 MJX's Warp backend runs one CUDA graph per control step; on a GPU at 64 envs that step is bound by the number
 of small kernels it launches (benchmarks/RESULTS.md: 2,431 kernels a control step of D'Claw `fast`, about
-3.5 us each plus the gaps). The count does not need a GPU: this steps mujoco_warp on Warp's CPU device, where
-the solver's loop runs its fixed number of iterations (as the GPU does without conditional graph nodes, and as
-it does with them at the profiles' tolerance of 1e-10), and records every `wp.launch` / `wp.launch_tiled`
-with the mujoco_warp function that issued it.
+3.5 us each plus the gaps). The count does not need a GPU: this steps mujoco_warp on Warp's CPU device, each env
+from its own state with contacts (`busy_state`), and records every `wp.launch` / `wp.launch_tiled` with the
+mujoco_warp function that issued it. The solver's loop runs as on a GPU with conditional graph nodes: until
+every env has converged or the iteration limit (mujoco_warp's own convergence floor holds even at tolerance 0,
+so a state that converges early counts fewer iterations; D'Claw's states here run all of theirs).
 
     python benchmarks/kernel_count.py --task DClawTurnFixed --physics fast fast-10x10ms --out results/kernel_count_cpu
 
 Each record (one JSON line per variant in OUT/records.jsonl): `task`, `profile`, `variant`, the model options
-the variant changed, `kernels_per_substep`, `kernels_per_control_step`, and `by_stage` (launches per substep
-under each top-level stage of mujoco_warp's step). The variants are the solver and model options mujoco_warp
+the variant changed, `kernels_per_substep`, `kernels_per_control_step`, and `by_stage`
+(launches per substep under each top-level stage of mujoco_warp's step). The variants are the solver and model options mujoco_warp
 reads (see VARIANTS); which of them keep the task is for benchmarks/physics_drift.py and the sim-to-sim replay.
 """
 
@@ -101,34 +102,20 @@ def counting_launches():
         warp.launch, warp.launch_tiled = plain, tiled
 
 
-def count(task: str, physics, variant: str, num_envs: int = 4) -> dict:
-    """One substep of `num_envs` envs, each at the same busy state (`busy_state`), under `physics` (a profile's
-    name, a PhysicsProfile or None for the task's default) and `variant`: its launches by stage."""
-    import mujoco
+def count(task: str, physics, variant: str, num_envs: int = 8) -> dict:
+    """One substep of `num_envs` envs, each at its own busy state (`busy_state` of seed i), under `physics` (a
+    profile's name, a PhysicsProfile or None for the task's default) and `variant`: its launches by stage."""
     import numpy as np
-    import warp
 
     import envs
-    from mujoco.mjx.third_party import mujoco_warp as mjw
 
     kw = {"physics": physics} if physics and envs.has_physics(task) else {}
     env = envs.make(task, **kw)
     mjm = _copy(env.mj_model)
     VARIANTS[variant][1](mjm)
     n_substeps = int(env.profile.n_substeps) if hasattr(env, "profile") else 1
-    mjd = busy_state(mjm, n_substeps)
-    warp.config.quiet = True
-    warp.config.log_level = warp.LOG_WARNING
-    with warp.ScopedDevice("cpu"):
-        m = mjw.put_model(mjm)
-        m.opt.warn_overflow = 0  # mujoco_warp's "iterations limit reached" prints: the profiles run to their limit
-        d = mjw.put_data(mjm, mjd, nworld=num_envs, naconmax=64 * num_envs)
-        mjw.step(m, d)  # builds the kernels
-        with counting_launches() as counts:
-            mjw.step(m, d)
-        warp.synchronize()
-        ncon = int(np.asarray(d.nacon.numpy()).ravel()[0])
-        nefc = int(np.asarray(d.nefc.numpy()).ravel()[0])
+    states = [busy_state(mjm, n_substeps, seed=i) for i in range(num_envs)]
+    counts, ncon = _launches(mjm, states)
     stages = collections.Counter()
     for (stage, _), n in counts.items():
         stages[stage] += n
@@ -138,11 +125,36 @@ def count(task: str, physics, variant: str, num_envs: int = 4) -> dict:
             "opt": {"iterations": int(mjm.opt.iterations), "ls_iterations": int(mjm.opt.ls_iterations),
                     "solver": int(mjm.opt.solver), "integrator": int(mjm.opt.integrator),
                     "disableflags": int(mjm.opt.disableflags)},
-            "num_envs": num_envs, "contacts_in_batch": ncon, "constraints_world0": nefc,
-            "contacts_c": int(mjd.ncon), "constraints_c": int(mjd.nefc), "kernels_per_substep": total,
-            "kernels_per_control_step": total * n_substeps, "n_substeps": n_substeps,
-            "by_stage": dict(stages.most_common()),
+            "num_envs": num_envs, "contacts_in_batch": ncon,
+            "contacts_c": [int(d.ncon) for d in states], "constraints_c": [int(d.nefc) for d in states],
+            "kernels_per_substep": total, "kernels_per_control_step": total * n_substeps,
+            "n_substeps": n_substeps, "by_stage": dict(stages.most_common()),
             "by_issuer": {f"{s}/{i}": n for (s, i), n in counts.most_common()}}
+
+
+def _launches(mjm, states):
+    """The launches of one mujoco_warp step of len(states) worlds, world i at states[i] (Warp's CPU device),
+    and the batch's contacts."""
+    import numpy as np
+    import warp
+
+    from mujoco.mjx.third_party import mujoco_warp as mjw
+
+    warp.config.quiet = True
+    warp.config.log_level = warp.LOG_WARNING
+    n = len(states)
+    with warp.ScopedDevice("cpu"):
+        m = mjw.put_model(mjm)
+        m.opt.warn_overflow = 0  # mujoco_warp's "iterations limit reached" prints: the profiles run to their limit
+        d = mjw.put_data(mjm, states[0], nworld=n, naconmax=64 * n)
+        for field in ("qpos", "qvel", "ctrl", "qacc_warmstart"):
+            getattr(d, field).assign(np.stack([getattr(s, field) for s in states]).astype(np.float32))
+        mjw.step(m, d)  # builds the kernels (and moves every world one substep on)
+        with counting_launches() as counts:
+            mjw.step(m, d)
+        warp.synchronize()
+        ncon = int(np.asarray(d.nacon.numpy()).ravel()[0])
+    return counts, ncon
 
 
 def busy_state(mjm, n_substeps: int, control_steps: int = 40, seed: int = 0):

@@ -61,3 +61,24 @@ def test_train_cli_runs_on_warp_and_says_which_backend(tmp_path):
     rows = [json.loads(ln) for ln in open(out / "metrics.jsonl")]
     assert np.isfinite(rows[-1]["pro/return"]) and rows[-1]["env_steps"] > 0
     assert json.load(open(out / "config.json"))["options"]["impl"] == "warp"
+
+
+def test_kernel_count_counts_the_solver_iterations_and_skips_empty_launches():
+    from benchmarks import kernel_count
+
+    five = kernel_count.count("DClawTurnFixed", "fast-10x10ms", "profile", num_envs=3)
+    three = kernel_count.count("DClawTurnFixed", "fast-10x10ms", "iterations-3", num_envs=3)
+    # each env starts in contact with the valve, so the Newton loop runs to its limit: each iteration is the
+    # same kernels, and only the solver's stage changes
+    assert min(five["contacts_c"]) > 0 and five["contacts_in_batch"] > 0
+    per_iteration = (five["by_stage"]["solve"] - three["by_stage"]["solve"]) / 2
+    assert per_iteration == int(per_iteration) > 0
+    assert {k: v for k, v in five["by_stage"].items() if k != "solve"} == \
+        {k: v for k, v in three["by_stage"].items() if k != "solve"}
+    assert five["kernels_per_control_step"] == 10 * five["kernels_per_substep"]
+    assert five["kernels_per_substep"] == sum(five["by_stage"].values()) == sum(five["by_issuer"].values())
+    # D'Claw has no sensors: their kernels launch over no work and Warp skips them, so the count has none
+    assert not any(k.startswith("sensor") for k in five["by_stage"])
+    # without contacts the collision and constraint work that depends on them drops
+    assert kernel_count.count("DClawTurnFixed", "fast-10x10ms", "no-contact", num_envs=3)["kernels_per_substep"] \
+        < three["kernels_per_substep"]
