@@ -52,10 +52,6 @@ CANDIDATES = {
     "fast_3iter": dataclasses.replace(dclaw.PROFILES["fast"], iterations=3, ls_iterations=4),
     "fast_elliptic": dataclasses.replace(dclaw.PROFILES["fast"], cone="elliptic", condim=4),
     "fast_cg": dataclasses.replace(dclaw.PROFILES["fast"], solver="cg"),
-    # A quarter of fast's substeps (20 ms x 5, the same 0.1 s control period): about a quarter of its kernels
-    # a control step under Warp (benchmarks/kernel_count.py).
-    "fast_20x5ms": dataclasses.replace(dclaw.PROFILES["fast"], timestep=0.02, n_substeps=5),
-    "fast_20x5ms_3iter": dataclasses.replace(dclaw.PROFILES["fast"], timestep=0.02, n_substeps=5, iterations=3),
 }
 
 

@@ -42,7 +42,7 @@ def candidates() -> dict:
         "fast": fast,
         "fast-10x10ms": PROFILES["fast-10x10ms"],
         "10x10ms-3it": dataclasses.replace(PROFILES["fast-10x10ms"], iterations=3),
-        "12.5x8ms": dataclasses.replace(fast, timestep=0.0125, n_substeps=8),
+        "12.5x8ms": PROFILES["fast-12.5x8ms"],
         "12.5x8ms-4it": dataclasses.replace(fast, timestep=0.0125, n_substeps=8, iterations=4),
         "12.5x8ms-3it": dataclasses.replace(fast, timestep=0.0125, n_substeps=8, iterations=3),
         "20x5ms": dataclasses.replace(fast, timestep=0.02, n_substeps=5),

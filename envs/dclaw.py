@@ -58,6 +58,13 @@ PROFILES = {
         timestep=0.01, n_substeps=10, iterations=5, ls_iterations=8, cone="pyramidal", condim=3,
         max_contact_points=16,
     ),
+    # 12.5 ms x 8: the fewest substeps that keep the task at 5 Newton iterations (protagonists replayed in
+    # MuJoCo C: as close to ROBEL's settings and model as under fast-10x10ms; 20 ms x 5 and 3 iterations are not,
+    # results/physics_fidelity_cpu), 968 Warp kernels a control step against 1,210. Not yet trained with.
+    "fast-12.5x8ms": PhysicsProfile(
+        timestep=0.0125, n_substeps=8, iterations=5, ls_iterations=8, cone="pyramidal", condim=3,
+        max_contact_points=16,
+    ),
 }
 
 

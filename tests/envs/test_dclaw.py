@@ -228,6 +228,20 @@ def test_static_bodies_are_fused_into_their_parents_without_changing_the_motion(
     assert np.abs(finals[0][0] - plain.qpos0).max() > 0.1  # it moved
 
 
+def test_the_coarser_profiles_keep_fasts_solver_and_the_control_period():
+    import dataclasses
+
+    from envs.dclaw import PROFILES
+
+    fast = PROFILES["fast"]
+    for name, (dt, n) in {"fast-10x10ms": (0.01, 10), "fast-12.5x8ms": (0.0125, 8)}.items():
+        p = PROFILES[name]
+        assert (p.timestep, p.n_substeps) == (dt, n) and abs(p.control_dt - fast.control_dt) < 1e-12, name
+        assert dataclasses.replace(p, timestep=fast.timestep, n_substeps=fast.n_substeps) == fast, name
+    env = envs.make("DClawTurnFixed", physics="fast-12.5x8ms")
+    assert env.mj_model.opt.timestep == 0.0125 and env.profile.n_substeps == 8
+
+
 def test_a_physics_profile_object_is_used_as_given():
     import dataclasses
 
