@@ -174,7 +174,9 @@ class ChunkProgram:
     def starts(self, compiles: dict) -> str:
         ready = time.perf_counter() - self.clock_start
         compiles["training_starts_s"] = ready  # from clock_start (train.py: the process's start) to the first chunk
-        return f"; training starts {ready:.1f} s after the start"
+        began = compiles.get("startup", {}).get("compile_started_s")
+        return f"; training starts {ready:.1f} s after the start" + (
+            f" (its compile began at {began:.1f} s)" if began is not None else "")
 
     def warm_up(self, ts, cfg: TrainConfig, members, log, compiles: dict):
         if not cfg.warmup_rollouts:  # none: nothing to run before training
@@ -318,7 +320,9 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
     from the start and runs the warm-up and the target check too where it can (Trainer.chunk, Trainer.check),
     else the target check compiles beside the first chunk (compile_in_background)."""
     clock_start = time.perf_counter() if opts.clock_start is None else opts.clock_start
+    startup = {"train_called_s": time.perf_counter() - clock_start}  # where the time before the compile goes
     env, physics_line = make_env(cfg, opts)
+    startup["env_built_s"] = time.perf_counter() - clock_start
     trainer, mesh, (init, warmup, train_chunk, shared_chunk) = make_programs(env, cfg, opts, log)
     ckpts = checkpoint.Checkpoints(opts.run_dir, include_buffer=opts.save_buffer, config=cfg)  # saved by every process
     primary = jax.process_index() == 0  # several hosts: only process 0 writes config, metrics and policies
@@ -328,7 +332,9 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
     if opts.resume and ckpts.latest_step() is None:  # stopped before its first checkpoint: nothing to lose
         log(f"{opts.run_dir} has no checkpoint yet; training it from the beginning with its saved config")
         opts = dataclasses.replace(opts, resume=False)
+    startup["programs_built_s"] = time.perf_counter() - clock_start
     ts = initial_state(cfg, opts, ckpts, mesh, init, log)
+    startup["state_ready_s"] = time.perf_counter() - clock_start
     if opts.resume and primary:  # the run's end as this invocation extends it; no row past the checkpoint
         checkpoint.record_iterations(opts.run_dir, cfg.iterations)
         checkpoint.trim_metrics(os.path.join(opts.run_dir, "metrics.jsonl"), first(ts.iteration))
@@ -348,7 +354,11 @@ def train(cfg: TrainConfig, opts: RunOptions, log=print) -> Trained:
             + (" and the target check" if watch and not in_chunk else ""))
     compiling_note = f"compiling {what} in the background ({compile_cache.describe()})"
     compiling = compile_in_background(jobs)
-    compiles = {}  # what each program's compile cost, for summary.json
+    startup["compile_started_s"] = time.perf_counter() - clock_start
+    # what each program's compile cost, for summary.json; "startup": seconds from clock_start (train.py: the
+    # process's start, its imports included) to train()'s call, the env built, the programs built (traced
+    # nothing yet), the initial state (its init compiled and run, or restored) and the background compile begun
+    compiles = {"startup": startup}
     program = ChunkProgram(compiling[0], clock_start, cfg.iterations_per_chunk * training.make_plan(cfg).rollouts,
                            checks=in_chunk)
     if in_chunk:

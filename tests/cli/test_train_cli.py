@@ -197,8 +197,14 @@ def test_cli_resume_rejects_incompatible_config_and_corrupt_checkpoint(capsys, t
     assert re.fullmatch(r"compiling the training chunk \(it runs the target check too\) in the background \((JAX's compilation "
                         r"cache in .* (is empty|holds \d+ programs).*|no compilation cache.*)\)", printed[2]), printed[2]
     # summary.json keeps what each program's compile cost and how much of it the persistent cache held.
-    assert set(summary["compiles"]) == {"warmup", "chunk", "check", "training_starts_s"}
+    assert set(summary["compiles"]) == {"startup", "warmup", "chunk", "check", "training_starts_s"}
     assert summary["compiles"]["training_starts_s"] >= summary["compiles"]["chunk"]["seconds"] > 0
+    # where the time before the compile went, in the order it passed: imports (the process's start to train()),
+    # the env, the programs, the initial state, then the background compile began before training started
+    startup = summary["compiles"].pop("startup")
+    marks = [startup[k] for k in ("train_called_s", "env_built_s", "programs_built_s", "state_ready_s",
+                                  "compile_started_s")]
+    assert 0 < marks[0] and marks == sorted(marks) and marks[-1] < summary["compiles"]["training_starts_s"]
     # the warm-up ran in the chunk's program: its time, and no compile of its own
     warmup = summary["compiles"].pop("warmup")
     assert set(warmup) == {"seconds", "in_chunk"} and warmup["in_chunk"] is True

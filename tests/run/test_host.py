@@ -140,7 +140,9 @@ def test_time_to_target_is_logged_and_stop_at_target_ends_the_run(tmp_path):
     warm = [ln for ln in lines if ln.startswith("warmup:")]
     assert len(warm) == 1 and lines.index(warm[0]) > lines.index(compiled[0])
     assert re.fullmatch(r"warmup: [\d,]+ random env steps in [\d.]+ s, in the training chunk's program; training "
-                        r"starts [\d.]+ s after the start", warm[0]), warm[0]
+                        r"starts ([\d.]+) s after the start \(its compile began at ([\d.]+) s\)", warm[0]), warm[0]
+    starts, began = (float(x) for x in re.search(r"starts ([\d.]+) s.*began at ([\d.]+) s", warm[0]).groups())
+    assert 0 < began < starts
     assert int(ts.iteration) == always.iterations_per_chunk < always.iterations  # stopped after the first check
     assert hist[-1]["time_to_target_s"] > 0 and "time_to_target_s" not in hist[0]
     never = point_config(target_noise_success=None, target_adversary_success=None)
