@@ -38,10 +38,10 @@ def test_video_and_sim2sim_conditions_per_source(tmp_path, monkeypatch):
         cfg = types.SimpleNamespace(task=task, algo="adv-sac")
         pairing = reports.Pairing(_policy(path, task), None, cfg, env, None, False, tuple(sources))
         reports.videos(pairing, str(tmp_path), labels, alpha=None, episodes=1, fmt="gif", size=(64, 48), seed=0)
-    # zero once at alpha 0, the others at 0.8 (DClaw) or 1.0 (DoubleArmPick); the same run twice keeps both
+    # zero once at alpha 0, the others at 0.8 (DClaw) or Fig. 6's 0.2 (DoubleArmPick); the same run twice keeps both
     assert calls == [("adv-sac_a", [("zero", 0.0), ("random", 0.8), ("adversary", 0.8)]),
                      ("adv-sac_a-2", [("zero", 0.0), ("random", 0.8), ("adversary", 0.8)]),
-                     ("adv-sac_r-pick", [("zero", 0.0), ("random", 1.0), ("adversary", 1.0)])]
+                     ("adv-sac_r-pick", [("zero", 0.0), ("random", 0.2), ("adversary", 0.2)])]
 
     runs = []
 
