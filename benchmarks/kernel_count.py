@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
+import copy
 import dataclasses
 import json
 import math
@@ -61,16 +62,14 @@ def _disable(m, *flags):
 def counting_launches():
     """Yields a Counter {(stage, issuing function): launches} filled by every Warp launch inside that is not
     empty (Warp returns at once from a launch of no threads, such as a flex kernel of a model without flexes);
-    the stage is
-    the outermost mujoco_warp function below `step` (and below `forward`) on the call stack, the issuer the
-    innermost."""
-    import warp
+    the stage is the outermost mujoco_warp function below `step` (and below `forward`) on the call stack, the
+    issuer the innermost."""
+    from advjax.run.warp_kernels import watching_launches
 
     counts: collections.Counter = collections.Counter()
-    plain, tiled = warp.launch, warp.launch_tiled
 
     def where():
-        frame, names = sys._getframe(2), []
+        frame, names = sys._getframe(3), []
         while frame is not None:
             if "mujoco_warp" in frame.f_code.co_filename:
                 names.append(frame.f_code.co_name)
@@ -82,36 +81,22 @@ def counting_launches():
             names = names[:-1]
         return (names[-1] if names else "?", names[0] if names else "?")
 
-    def note(args, kwargs):
-        dim = kwargs["dim"] if "dim" in kwargs else args[1]
+    def note(kernel, dim, kwargs):
         if math.prod((dim,) if isinstance(dim, int) else tuple(dim)) > 0:  # Warp skips an empty launch
             counts[where()] += 1
 
-    def launch(*args, **kwargs):
-        note(args, kwargs)
-        return plain(*args, **kwargs)
-
-    def launch_tiled(*args, **kwargs):
-        note(args, kwargs)
-        return tiled(*args, **kwargs)
-
-    warp.launch, warp.launch_tiled = launch, launch_tiled
-    try:
+    with watching_launches(note):
         yield counts
-    finally:
-        warp.launch, warp.launch_tiled = plain, tiled
 
 
 def count(task: str, physics, variant: str, num_envs: int = 8) -> dict:
     """One substep of `num_envs` envs, each at its own busy state (`busy_state` of seed i), under `physics` (a
     profile's name, a PhysicsProfile or None for the task's default) and `variant`: its launches by stage."""
-    import numpy as np
-
     import envs
 
     kw = {"physics": physics} if physics and envs.has_physics(task) else {}
     env = envs.make(task, **kw)
-    mjm = _copy(env.mj_model)
+    mjm = copy.deepcopy(env.mj_model)
     VARIANTS[variant][1](mjm)
     n_substeps = int(env.profile.n_substeps) if hasattr(env, "profile") else 1
     states = [busy_state(mjm, n_substeps, seed=i) for i in range(num_envs)]
@@ -184,12 +169,6 @@ def _snapshot(mjm, d):
     out = mujoco.MjData(mjm)
     mujoco.mj_copyData(out, mjm, d)
     return out
-
-
-def _copy(mj_model):
-    import copy
-
-    return copy.deepcopy(mj_model)
 
 
 def main(argv=None) -> int:

@@ -24,30 +24,40 @@ import time
 
 
 @contextlib.contextmanager
-def recording_launches():
-    """Yields a dict {module: set of block sizes} filled by every `wp.launch` / `wp.launch_tiled` inside, with
-    the block size as a CUDA launch would resolve it (256 where none is given), not the 1 a CPU launch uses."""
+def watching_launches(note):
+    """Calls `note(kernel, dim, kwargs)` before every `wp.launch` / `wp.launch_tiled` inside, which then runs
+    as it would."""
     import warp
 
-    seen: dict = {}
     plain, tiled = warp.launch, warp.launch_tiled
 
-    def note(kernel, block_dim):
-        seen.setdefault(kernel.module, set()).add(256 if block_dim is None or block_dim <= 0 else int(block_dim))
-
     def launch(kernel, *args, **kwargs):
-        note(kernel, kwargs.get("block_dim"))
+        note(kernel, kwargs["dim"] if "dim" in kwargs else args[0], kwargs)
         return plain(kernel, *args, **kwargs)
 
     def launch_tiled(kernel, *args, **kwargs):
-        note(kernel, kwargs.get("block_dim"))
+        note(kernel, kwargs["dim"] if "dim" in kwargs else args[0], kwargs)
         return tiled(kernel, *args, **kwargs)
 
     warp.launch, warp.launch_tiled = launch, launch_tiled
     try:
-        yield seen
+        yield
     finally:
         warp.launch, warp.launch_tiled = plain, tiled
+
+
+@contextlib.contextmanager
+def recording_launches():
+    """Yields a dict {module: set of block sizes} filled by every `wp.launch` / `wp.launch_tiled` inside, with
+    the block size as a CUDA launch would resolve it (256 where none is given), not the 1 a CPU launch uses."""
+    seen: dict = {}
+
+    def note(kernel, dim, kwargs):
+        block_dim = kwargs.get("block_dim")
+        seen.setdefault(kernel.module, set()).add(256 if block_dim is None or block_dim <= 0 else int(block_dim))
+
+    with watching_launches(note):
+        yield seen
 
 
 def step_once(task: str, physics: str | None, num_envs: int = 2):
